@@ -1,0 +1,252 @@
+"""PX4's conventions as data: the one home for mode encoding, ports, stream rates and parameters.
+
+Everything here was measured on PX4 SITL 1.17.0-dev (SIH quadrotor) on its API/offboard link; see
+``docs/px4-conformance.md`` and the captures it cites. Both the emulator (``sim``) and the ground
+station (``gcs``) read these values from here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from enum import IntEnum, IntFlag
+
+MAV_TYPE_QUADROTOR = 2
+MAV_AUTOPILOT_PX4 = 12
+MAV_COMP_ID_AUTOPILOT1 = 1
+# A GCS heartbeat: MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID (what QGroundControl and MAVSDK send).
+MAV_TYPE_GCS = 6
+MAV_AUTOPILOT_INVALID = 8
+
+
+class BaseMode(IntFlag):
+    """HEARTBEAT.base_mode bits (MAV_MODE_FLAG)."""
+
+    CUSTOM_MODE_ENABLED = 0x01
+    TEST_ENABLED = 0x02
+    AUTO_ENABLED = 0x04
+    GUIDED_ENABLED = 0x08
+    STABILIZE_ENABLED = 0x10
+    HIL_ENABLED = 0x20
+    MANUAL_INPUT_ENABLED = 0x40
+    SAFETY_ARMED = 0x80
+
+
+class MainMode(IntEnum):
+    """PX4_CUSTOM_MAIN_MODE."""
+
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+    RATTITUDE = 8
+
+
+class AutoSubMode(IntEnum):
+    """PX4_CUSTOM_SUB_MODE_AUTO."""
+
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+class Px4Mode(IntEnum):
+    """The flight modes a formation mission meets, as their HEARTBEAT.custom_mode value."""
+
+    POSCTL = MainMode.POSCTL << 16
+    OFFBOARD = MainMode.OFFBOARD << 16
+    AUTO_TAKEOFF = (MainMode.AUTO << 16) | (AutoSubMode.TAKEOFF << 24)
+    AUTO_LOITER = (MainMode.AUTO << 16) | (AutoSubMode.LOITER << 24)
+    AUTO_LAND = (MainMode.AUTO << 16) | (AutoSubMode.LAND << 24)
+    AUTO_RTL = (MainMode.AUTO << 16) | (AutoSubMode.RTL << 24)
+
+
+def encode_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT.custom_mode = main << 16 | sub << 24 (PX4's px4_custom_mode union)."""
+    return (int(main) << 16) | (int(sub) << 24)
+
+
+def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a HEARTBEAT.custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def mode_name(custom_mode: int) -> str:
+    """'OFFBOARD', 'AUTO.LOITER', ... as QGroundControl names them; 'MODE(0x...)' when unknown."""
+    main, sub = decode_custom_mode(custom_mode)
+    try:
+        name = MainMode(main).name
+    except ValueError:
+        return f"MODE(0x{custom_mode:08x})"
+    if main == MainMode.AUTO:
+        try:
+            return f"AUTO.{AutoSubMode(sub).name}"
+        except ValueError:
+            return f"AUTO.{sub}"
+    return name
+
+
+class SystemStatus(IntEnum):
+    """HEARTBEAT.system_status (MAV_STATE) values PX4 uses."""
+
+    UNINIT = 0
+    BOOT = 1
+    CALIBRATING = 2
+    STANDBY = 3
+    ACTIVE = 4
+    CRITICAL = 5
+    EMERGENCY = 6
+
+
+class LandedState(IntEnum):
+    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class AckResult(IntEnum):
+    """COMMAND_ACK.result (MAV_RESULT)."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+
+
+# SYS_STATUS.onboard_control_sensors_health bit PX4 sets when pre-arm checks pass.
+SYS_STATUS_PREARM_CHECK = 0x10000000
+
+# --- Ports of PX4 SITL's API/offboard link, instance i (0-based): PX4 binds 14580+i and sends to
+# 14540+i; the remote port is capped at 14549 (px4-rc.mavlink: "udp_offboard_port_remote").
+API_LOCAL_PORT_BASE = 14580
+API_REMOTE_PORT_BASE = 14540
+API_REMOTE_PORT_MAX = 14549
+
+
+def api_local_port(instance: int) -> int:
+    """UDP port a PX4 SITL instance listens on for its API link."""
+    return API_LOCAL_PORT_BASE + instance
+
+
+def api_remote_port(instance: int) -> int:
+    """UDP port a PX4 SITL instance sends its API link to (where a GCS / MAVSDK listens)."""
+    return min(API_REMOTE_PORT_BASE + instance, API_REMOTE_PORT_MAX)
+
+
+def system_id(instance: int) -> int:
+    """MAV_SYS_ID of PX4 SITL instance i."""
+    return instance + 1
+
+
+# --- Default streams of the API link while disarmed, Hz (FACTS.md, "Default streams").
+DEFAULT_STREAM_RATES_HZ: dict[str, float] = {
+    "ATTITUDE": 100.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "GLOBAL_POSITION_INT": 50.0,
+    "HIGHRES_IMU": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "ODOMETRY": 30.0,
+    "ALTITUDE": 10.0,
+    "ATTITUDE_TARGET": 10.0,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
+    "SERVO_OUTPUT_RAW": 10.0,
+    "TIMESYNC": 10.0,
+    "VFR_HUD": 10.0,
+    "GPS_RAW_INT": 8.0,
+    "SYS_STATUS": 5.0,
+    "EXTENDED_SYS_STATE": 5.0,
+    "HEARTBEAT": 1.0,
+    "ESTIMATOR_STATUS": 1.0,
+    "MISSION_CURRENT": 1.0,
+    "PING": 1.0,
+    "SCALED_PRESSURE": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "BATTERY_STATUS": 0.5,
+    "CURRENT_MODE": 0.5,
+    "HOME_POSITION": 0.5,
+    "VIBRATION": 0.5,
+}
+
+# What the formation law needs from each vehicle, Hz: requested by the GCS with
+# SET_MESSAGE_INTERVAL at connection (at or above the control rate).
+CONTROL_STREAM_RATES_HZ: dict[str, float] = {
+    "LOCAL_POSITION_NED": 50.0,
+    "ATTITUDE": 50.0,
+}
+
+# --- Parameters: the documented subset the emulator serves and the GCS reads.
+# name -> (MAV_PARAM_TYPE, PX4 default).
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+PARAM_DEFAULTS: dict[str, tuple[int, float]] = {
+    "COM_OF_LOSS_T": (MAV_PARAM_TYPE_REAL32, 1.0),
+    "COM_OBL_RC_ACT": (MAV_PARAM_TYPE_INT32, 0),
+    "COM_DISARM_LAND": (MAV_PARAM_TYPE_REAL32, 2.0),
+    "MPC_THR_HOVER": (MAV_PARAM_TYPE_REAL32, 0.5),
+    "MPC_TILTMAX_AIR": (MAV_PARAM_TYPE_REAL32, 45.0),
+    "MPC_THR_MAX": (MAV_PARAM_TYPE_REAL32, 1.0),
+    "MPC_THR_MIN": (MAV_PARAM_TYPE_REAL32, 0.12),
+    "MPC_LAND_SPEED": (MAV_PARAM_TYPE_REAL32, 0.7),
+    "MIS_TAKEOFF_ALT": (MAV_PARAM_TYPE_REAL32, 2.5),
+    "MAV_SYS_ID": (MAV_PARAM_TYPE_INT32, 1),
+}
+
+
+def param_to_wire(value: float, param_type: int) -> float:
+    """PARAM_VALUE.param_value as PX4 sends it: integers bytewise in the float's 4 bytes."""
+    if param_type == MAV_PARAM_TYPE_INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def param_from_wire(wire: float, param_type: int) -> float:
+    """Inverse of :func:`param_to_wire`."""
+    if param_type == MAV_PARAM_TYPE_INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+    return float(wire)
+
+
+# --- Offboard: COM_OF_LOSS_T measured as 1.09 s from the last setpoint to failsafe (1.0 s + the
+# commander's 10 Hz check); PX4's fallback with no RC is POSCTL, which descends and lands.
+OFFBOARD_LOSS_CHECK_PERIOD_S = 0.1
+FAILSAFE_DESCENT_RATE_MPS = 0.75
+LANDING_DETECT_S = (10.0, 14.0)
+AUTO_DISARM_AFTER_LANDING_S = 2.0
+BOOT_UNTIL_READY_S = 4.5
+TAKEOFF_DETECT_AFTER_ARM_S = 2.0
+
+# SET_POSITION_TARGET_LOCAL_NED.type_mask bits (POSITION_TARGET_TYPEMASK).
+TYPEMASK_X_IGNORE = 1
+TYPEMASK_Y_IGNORE = 2
+TYPEMASK_Z_IGNORE = 4
+TYPEMASK_VX_IGNORE = 8
+TYPEMASK_VY_IGNORE = 16
+TYPEMASK_VZ_IGNORE = 32
+TYPEMASK_AX_IGNORE = 64
+TYPEMASK_AY_IGNORE = 128
+TYPEMASK_AZ_IGNORE = 256
+TYPEMASK_FORCE_SET = 512
+TYPEMASK_YAW_IGNORE = 1024
+TYPEMASK_YAW_RATE_IGNORE = 2048
+TYPEMASK_POSITION = 7
+TYPEMASK_VELOCITY = 56
+TYPEMASK_ACCELERATION = 448
+# Acceleration only with yaw (measured: 2111 flies), velocity only with yaw (MAVSDK: 2503).
+TYPEMASK_ACCEL_ONLY = TYPEMASK_POSITION | TYPEMASK_VELOCITY | TYPEMASK_YAW_RATE_IGNORE
+TYPEMASK_VELOCITY_ONLY = TYPEMASK_POSITION | TYPEMASK_ACCELERATION | TYPEMASK_YAW_RATE_IGNORE
+# SET_ATTITUDE_TARGET.type_mask: ignore body rates, use attitude and thrust.
+ATTITUDE_TARGET_IGNORE_RATES = 0b0000_0111
+
+DEG = math.pi / 180.0
