@@ -110,9 +110,7 @@ def ned_to_geodetic(
     c = np.hypot(x, y)
     sin_c, cos_c = np.sin(c), np.cos(c)
     safe_c = np.where(c > 0, c, 1.0)
-    lat = np.where(
-        c > 0, np.arcsin(cos_c * np.sin(lat0) + x * sin_c * np.cos(lat0) / safe_c), lat0
-    )
+    lat = np.where(c > 0, np.arcsin(cos_c * np.sin(lat0) + x * sin_c * np.cos(lat0) / safe_c), lat0)
     lon = np.where(
         c > 0,
         lon0 + np.arctan2(y * sin_c, c * np.cos(lat0) * cos_c - x * np.sin(lat0) * sin_c),

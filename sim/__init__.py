@@ -1,3 +1,3 @@
-"""Bundled emulator (N quadrotors of the paper's model behind PX4-like MAVLink) and offline study."""
+"""Bundled emulator (N quadrotors of the paper's model, PX4-like over MAVLink) and the study."""
 
 __version__ = "0.1.0"

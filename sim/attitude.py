@@ -37,11 +37,13 @@ def paper_attitude_gains() -> AttitudeGains:
     return AttitudeGains(np.ones(3), np.full(3, 2.0), np.full(3, 0.001), 0.0)
 
 
-def bandwidth_attitude_gains(omega: float, zeta: float, k2: float = 0.001,
-                             boundary: float = 0.05) -> AttitudeGains:
-    """Gains placing e1'' + k1 e1' + k0 e1 = 0 at natural frequency ``omega`` and damping ``zeta``."""
-    return AttitudeGains(np.full(3, omega * omega), np.full(3, 2.0 * zeta * omega),
-                         np.full(3, k2), boundary)
+def bandwidth_attitude_gains(
+    omega: float, zeta: float, k2: float = 0.001, boundary: float = 0.05
+) -> AttitudeGains:
+    """Gains placing e1'' + k1 e1' + k0 e1 = 0 at frequency ``omega``, damping ``zeta``."""
+    return AttitudeGains(
+        np.full(3, omega * omega), np.full(3, 2.0 * zeta * omega), np.full(3, k2), boundary
+    )
 
 
 @jit
@@ -59,9 +61,15 @@ def wrap(a: np.ndarray) -> np.ndarray:
 
 
 @jit
-def attitude_inputs(x: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
-                    eta_d_ddot: np.ndarray, af: Airframe, gains: AttitudeGains,
-                    omega_r: np.ndarray) -> np.ndarray:
+def attitude_inputs(
+    x: np.ndarray,
+    eta_d: np.ndarray,
+    eta_d_dot: np.ndarray,
+    eta_d_ddot: np.ndarray,
+    af: Airframe,
+    gains: AttitudeGains,
+    omega_r: np.ndarray,
+) -> np.ndarray:
     """Eqs. 30, 35, 36: U2, U3, U4 (shape (3, N)) from the state ``x`` (12, N) and the desired
     angles with their first and second derivatives (each (3, N))."""
     eta = x[6:9]
@@ -77,9 +85,15 @@ def attitude_inputs(x: np.ndarray, eta_d: np.ndarray, eta_d_dot: np.ndarray,
     v = -k0 * e1 + eta_d_ddot - k1 * e1_dot - k2 * switching(e2, gains.boundary)
     dphi, dtheta, dpsi = rate[0], rate[1], rate[2]
     u = np.empty_like(eta_d)
-    u[0] = af.ix / af.l * (v[0] - dtheta * dpsi * (af.iy - af.iz) / af.ix
-                           + af.jr / af.ix * dtheta * omega_r)  # Eq. 35
-    u[1] = af.iy / af.l * (v[1] - dphi * dpsi * (af.iz - af.ix) / af.iy
-                           - af.jr / af.iy * dphi * omega_r)  # Eq. 30
+    u[0] = (
+        af.ix
+        / af.l
+        * (v[0] - dtheta * dpsi * (af.iy - af.iz) / af.ix + af.jr / af.ix * dtheta * omega_r)
+    )  # Eq. 35
+    u[1] = (
+        af.iy
+        / af.l
+        * (v[1] - dphi * dpsi * (af.iz - af.ix) / af.iy - af.jr / af.iy * dphi * omega_r)
+    )  # Eq. 30
     u[2] = af.iz * (v[2] - dphi * dtheta * (af.ix - af.iy) / af.iz)  # Eq. 36
     return u

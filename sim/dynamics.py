@@ -36,8 +36,9 @@ class Airframe(NamedTuple):
 
 
 @jit
-def derivative(x: np.ndarray, u: np.ndarray, af: Airframe, omega_r: np.ndarray,
-               accel_ext: np.ndarray) -> np.ndarray:
+def derivative(
+    x: np.ndarray, u: np.ndarray, af: Airframe, omega_r: np.ndarray, accel_ext: np.ndarray
+) -> np.ndarray:
     """Eq. 4: state derivative for all vehicles.
 
     ``omega_r`` (N,) is the rotor-speed sum omega_2 + omega_4 - omega_1 - omega_3 (the paper gives
@@ -62,17 +63,27 @@ def derivative(x: np.ndarray, u: np.ndarray, af: Airframe, omega_r: np.ndarray,
     dx[6] = dphi
     dx[7] = dtheta
     dx[8] = dpsi
-    dx[9] = (dtheta * dpsi * (af.iy - af.iz) / af.ix - af.jr / af.ix * dtheta * omega_r
-             + af.l / af.ix * u[1])
-    dx[10] = (dphi * dpsi * (af.iz - af.ix) / af.iy + af.jr / af.iy * dphi * omega_r
-              + af.l / af.iy * u[2])
+    dx[9] = (
+        dtheta * dpsi * (af.iy - af.iz) / af.ix
+        - af.jr / af.ix * dtheta * omega_r
+        + af.l / af.ix * u[1]
+    )
+    dx[10] = (
+        dphi * dpsi * (af.iz - af.ix) / af.iy + af.jr / af.iy * dphi * omega_r + af.l / af.iy * u[2]
+    )
     dx[11] = dphi * dtheta * (af.ix - af.iy) / af.iz + u[3] / af.iz
     return dx
 
 
 @jit
-def rk4_step(x: np.ndarray, u: np.ndarray, af: Airframe, dt: float, omega_r: np.ndarray,
-             accel_ext: np.ndarray) -> np.ndarray:
+def rk4_step(
+    x: np.ndarray,
+    u: np.ndarray,
+    af: Airframe,
+    dt: float,
+    omega_r: np.ndarray,
+    accel_ext: np.ndarray,
+) -> np.ndarray:
     """One classical Runge-Kutta 4 step of Eq. 4, inputs held constant over the step."""
     k1 = derivative(x, u, af, omega_r, accel_ext)
     k2 = derivative(x + 0.5 * dt * k1, u, af, omega_r, accel_ext)

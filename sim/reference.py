@@ -22,7 +22,7 @@ from sim.attitude import wrap
 
 def new_reference(eta_cmd: np.ndarray) -> np.ndarray:
     """Reference state at rest on ``eta_cmd`` (3, N)."""
-    ref = np.zeros((3,) + eta_cmd.shape)
+    ref = np.zeros((3, *eta_cmd.shape))
     ref[0] = eta_cmd
     return ref
 
@@ -38,8 +38,9 @@ def difference_update(ref: np.ndarray, eta_cmd: np.ndarray, dt: float) -> np.nda
 
 
 @jit
-def filter_update(ref: np.ndarray, eta_cmd: np.ndarray, dt: float, omega: float,
-                  zeta: float) -> np.ndarray:
+def filter_update(
+    ref: np.ndarray, eta_cmd: np.ndarray, dt: float, omega: float, zeta: float
+) -> np.ndarray:
     """One step of the second-order command filter (semi-implicit Euler, stable for w dt < 1)."""
     out = np.empty_like(ref)
     acc = omega * omega * wrap(eta_cmd - ref[0]) - 2.0 * zeta * omega * ref[1]
