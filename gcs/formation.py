@@ -1,0 +1,122 @@
+"""One formation tick: target -> desired positions -> range-gated graph -> position law.
+
+The same compiled function serves the offline study (sim.lockstep, every 1 ms step) and the ground
+station (gcs.station, every control tick), so the law flown is the law studied.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gcs import law, topology, trajectory
+from gcs.jit import jit
+from gcs.mission import Mission
+
+
+class Setup(NamedTuple):
+    """A mission as arrays for the compiled core."""
+
+    links: np.ndarray  # (N, N), links[i, j] = 1 for a declared edge j -> i
+    offsets: np.ndarray  # (3, N) desired offsets from the target
+    range_m: float
+    adjacency_mode: int  # topology.CONSTANT or topology.WEIGHTED
+    eta: float  # Eq. 37
+    target_kind: int
+    target_params: np.ndarray
+    law: law.LawParams
+
+
+class Commands(NamedTuple):
+    """What the law asks of every vehicle at one tick (ENU, component-major)."""
+
+    accel: np.ndarray  # (3, N) commanded acceleration, gravity excluded (m/s^2)
+    thrust_n: np.ndarray  # (N,) commanded thrust U1 (N)
+    attitude: np.ndarray  # (3, N) desired phi, theta, psi (rad)
+    desired_position: np.ndarray  # (3, N)
+    desired_velocity: np.ndarray  # (3, N)
+    adjacency: np.ndarray  # (N, N)
+    spanning_tree: bool
+
+
+def law_params(mission: Mission) -> law.LawParams:
+    """The position law's parameters from a mission."""
+    c, v, lim = mission.control, mission.vehicle, mission.limits
+    weight = v.mass_kg * v.gravity_mps2
+    return law.LawParams(
+        variant=law.VARIANTS[c.law],
+        k1=np.array(c.k1, dtype=float),
+        k2=np.array(c.k2, dtype=float),
+        psi_d=c.desired_yaw_rad,
+        m=v.mass_kg,
+        g=v.gravity_mps2,
+        reaching_gain=c.improved.reaching_gain,
+        boundary=c.improved.boundary_layer_mps,
+        accel_limit=c.improved.accel_budget_mps2,
+        tilt_max=np.radians(lim.max_tilt_deg),
+        thrust_min=lim.min_thrust_to_weight * weight,
+        thrust_max=lim.max_thrust_to_weight * weight,
+    )
+
+
+def setup_from_mission(mission: Mission) -> Setup:
+    """Pack a validated mission into the compiled core's arrays."""
+    g = mission.graph
+    return Setup(
+        links=mission.links(),
+        offsets=np.ascontiguousarray(mission.offsets().T),
+        range_m=g.range_m,
+        adjacency_mode=topology.WEIGHTED if g.adjacency == "weighted" else topology.CONSTANT,
+        eta=g.eta,
+        target_kind=trajectory.KINDS[mission.target.type],
+        target_params=mission.target.pack(),
+        law=law_params(mission),
+    )
+
+
+@jit
+def desired_states(setup: Setup, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Desired positions, velocities, accelerations (3, N): target plus offsets (Table 2)."""
+    pt, vt, at = trajectory.target_state(setup.target_kind, setup.target_params, t)
+    n = setup.offsets.shape[1]
+    pd = setup.offsets + pt.reshape(3, 1)
+    vd = np.zeros((3, n)) + vt.reshape(3, 1)
+    ad = np.zeros((3, n)) + at.reshape(3, 1)
+    return pd, vd, ad
+
+
+@jit
+def formation_step(
+    setup: Setup, t: float, p: np.ndarray, v: np.ndarray, eta: np.ndarray, active: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(accel, thrust, attitude, pd, vd, adjacency) for all vehicles at formation time ``t``."""
+    pd, vd, ad = desired_states(setup, t)
+    a = topology.adjacency(p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active)
+    acc, u1, eta_d = law.position_law(p, v, eta, pd, vd, ad, a, setup.law)
+    return acc, u1, eta_d, pd, vd, a
+
+
+class Formation:
+    """The formation law of one mission, called once per control tick by the ground station."""
+
+    def __init__(self, mission: Mission) -> None:
+        self.mission = mission
+        self.setup = setup_from_mission(mission)
+        self.n = mission.n
+
+    def commands(
+        self, t: float, p: np.ndarray, v: np.ndarray, eta: np.ndarray, active: np.ndarray
+    ) -> Commands:
+        """Commands for formation time ``t`` from states (3, N) in one shared ENU frame."""
+        acc, u1, eta_d, pd, vd, a = formation_step(
+            self.setup,
+            float(t),
+            np.ascontiguousarray(p, dtype=float),
+            np.ascontiguousarray(v, dtype=float),
+            np.ascontiguousarray(eta, dtype=float),
+            np.asarray(active, dtype=np.bool_),
+        )
+        sub = a[np.ix_(active, active)] if np.any(active) else a[:0, :0]
+        tree = bool(sub.shape[0] > 0 and topology.has_spanning_tree(sub))
+        return Commands(acc, u1, eta_d, pd, vd, a, tree)

@@ -1,0 +1,411 @@
+"""Mission shape files: the schema, its loader, and the one place that validates user input.
+
+A mission is a TOML file (docs/missions.md is generated from this schema). Every key is typed; an
+unknown key, a wrong type, a non-finite number, a count that does not match the vehicle list, a
+duplicate vehicle, an edge to an unknown vehicle or a self-loop, a non-positive range, or a graph
+without a directed spanning tree is refused with :class:`MissionError`, whose message names the
+file, the key path and what was expected.
+
+Frames: every position, offset and velocity here is in the paper's z-up frame (ENU, gcs.frames).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from gcs import topology
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+PositiveVec3 = Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)]
+VehicleId = Annotated[int, Field(ge=1, le=255)]
+
+
+class MissionError(ValueError):
+    """A mission file that cannot be flown; the message is meant for the user as it is."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+
+class VehicleModel(_Strict):
+    """The quadrotor of Eq. 4 (Table 1, J_r from Section 5)."""
+
+    mass_kg: PositiveFloat = Field(0.5, description="m, vehicle mass (kg)")
+    arm_length_m: PositiveFloat = Field(0.2, description="l, rotor arm length (m)")
+    gravity_mps2: PositiveFloat = Field(9.81, description="g (m/s^2)")
+    inertia_kgm2: PositiveVec3 = Field(
+        [4.85e-3, 4.85e-3, 8.81e-3], description="I_x, I_y, I_z (kg m^2)"
+    )
+    rotor_inertia_kgm2: Annotated[float, Field(ge=0)] = Field(
+        3.357e-5, description="J_r, rotor moment of inertia (kg m^2)"
+    )
+
+
+class ImprovedGains(_Strict):
+    """Extra gains of the ``improved`` law (docs/laws.md); the other laws ignore them."""
+
+    reaching_gain: PositiveFloat = Field(3.0, description="proportional reaching gain (1/s)")
+    boundary_layer_mps: PositiveFloat = Field(
+        0.3, description="boundary layer width of sat() replacing sgn() (m/s)"
+    )
+    accel_budget_mps2: PositiveFloat = Field(
+        4.0, description="deceleration the sqrt-shaped sliding surface plans with (m/s^2)"
+    )
+    attitude_bandwidth_radps: PositiveFloat = Field(
+        25.0, description="natural frequency of the attitude error dynamics (rad/s)"
+    )
+    attitude_damping: PositiveFloat = Field(1.0, description="damping of the attitude loop")
+    attitude_boundary_radps: PositiveFloat = Field(
+        0.05, description="boundary layer of the attitude law's switching term (rad/s)"
+    )
+    reference_bandwidth_radps: PositiveFloat = Field(
+        50.0, description="bandwidth of the desired-angle command filter (rad/s)"
+    )
+
+
+class Control(_Strict):
+    """The law and its gains (Section 5: all k = 2 but the attitude switching gains 0.001)."""
+
+    law: Literal["paper", "literal", "improved"] = Field(
+        "paper", description="which reading of the law (docs/laws.md)"
+    )
+    desired_yaw_rad: float = Field(0.7854, description="constant desired yaw psi_d (rad, ENU)")
+    k1: PositiveVec3 = Field([2.0, 2.0, 2.0], description="k_x1, k_y1, k_z1 (Eq. 9)")
+    k2: PositiveVec3 = Field([2.0, 2.0, 2.0], description="k_x2, k_y2, k_z2 (Eqs. 13, 18, 19)")
+    attitude_k1: PositiveVec3 = Field(
+        [2.0, 2.0, 2.0], description="k_phi1, k_theta1, k_psi1 (Eq. 27)"
+    )
+    attitude_k2: PositiveVec3 = Field(
+        [0.001, 0.001, 0.001], description="k_phi2, k_theta2, k_psi2 (Eqs. 30, 35, 36)"
+    )
+    improved: ImprovedGains = Field(default_factory=ImprovedGains)
+
+
+class Limits(_Strict):
+    """Safety limits: the improved law enforces tilt and thrust; the GCS enforces all of them."""
+
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = Field(35.0, description="(deg)")
+    min_thrust_to_weight: Annotated[float, Field(ge=0)] = Field(0.1, description="(-)")
+    max_thrust_to_weight: PositiveFloat = Field(2.0, description="(-)")
+    geofence_min_m: Vec3 = Field([-200.0, -200.0, -1.0], description="box corner, ENU (m)")
+    geofence_max_m: Vec3 = Field([200.0, 200.0, 100.0], description="box corner, ENU (m)")
+    min_separation_m: Annotated[float, Field(ge=0)] = Field(
+        0.5, description="alarm below this distance between two vehicles (m)"
+    )
+    hold_on_separation: bool = Field(
+        False, description="also hold position (velocity 0) while the separation is violated"
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> Limits:
+        if self.min_thrust_to_weight >= self.max_thrust_to_weight:
+            raise ValueError("min_thrust_to_weight must be below max_thrust_to_weight")
+        for k in range(3):
+            if self.geofence_min_m[k] >= self.geofence_max_m[k]:
+                raise ValueError(f"geofence_min_m[{k}] must be below geofence_max_m[{k}]")
+        return self
+
+
+class Graph(_Strict):
+    """The directed communication graph (Section 2.1)."""
+
+    range_m: PositiveFloat = Field(description="R: an edge carries information while in range (m)")
+    adjacency: Literal["constant", "weighted"] = Field(
+        "constant", description="a_ij = 1, or Eq. 37: exp(-eta ||p_i - p_j|| / R)"
+    )
+    eta: PositiveFloat = Field(5.0, description="eta of Eq. 37")
+    edges: list[Annotated[list[VehicleId], Field(min_length=2, max_length=2)]] = Field(
+        description="directed edges [from, to]: information flows from -> to (a_to,from > 0)"
+    )
+
+
+class Formation(_Strict):
+    """The shape: vehicle ids and each one's desired offset from the target (Table 2)."""
+
+    vehicles: Annotated[list[VehicleId], Field(min_length=1)] = Field(
+        description="vehicle ids in slot order"
+    )
+    offsets_m: list[Vec3] = Field(description="desired position minus target, per vehicle (m)")
+
+
+class Initial(_Strict):
+    """Initial positions and Euler angles (Tables 3-5)."""
+
+    positions_m: list[Vec3] = Field(description="per vehicle, ENU (m)")
+    attitudes_rad: list[Vec3] = Field(description="per vehicle phi, theta, psi (rad)")
+
+
+class HelixTarget(_Strict):
+    """x = cx + r sin(w t + phase), y = cy + r cos(w t + phase), z = z0 + climb t."""
+
+    type: Literal["helix"]
+    center_m: Annotated[list[float], Field(min_length=2, max_length=2)] = Field([0.0, 0.0])
+    radius_m: Annotated[float, Field(ge=0)] = Field(20.0)
+    angular_rate_radps: float = Field(0.1)
+    phase_rad: float = Field(0.0)
+    z0_m: float = Field(4.0)
+    climb_mps: float = Field(0.2)
+
+    def pack(self) -> np.ndarray:
+        cx, cy = self.center_m
+        return np.array(
+            [
+                cx,
+                cy,
+                self.radius_m,
+                self.angular_rate_radps,
+                self.phase_rad,
+                self.z0_m,
+                self.climb_mps,
+            ]
+        )
+
+
+class LineTarget(_Strict):
+    """p = start + velocity t."""
+
+    type: Literal["line"]
+    start_m: Vec3
+    velocity_mps: Vec3
+
+    def pack(self) -> np.ndarray:
+        return np.array([*self.start_m, *self.velocity_mps])
+
+
+class HoverTarget(_Strict):
+    """p = position."""
+
+    type: Literal["hover"]
+    position_m: Vec3
+
+    def pack(self) -> np.ndarray:
+        return np.array([*self.position_m, 0.0, 0.0, 0.0])
+
+
+Target = Annotated[HelixTarget | LineTarget | HoverTarget, Field(discriminator="type")]
+
+
+class Run(_Strict):
+    """Duration and integration step of a run."""
+
+    duration_s: PositiveFloat = Field(25.0, description="formation phase length (s)")
+    step_s: PositiveFloat = Field(0.001, description="RK4 step of the offline study (s)")
+
+
+class GroundStation(_Strict):
+    """How the ground station maps and commands the vehicles."""
+
+    sysids: list[Annotated[int, Field(ge=1, le=255)]] | None = Field(
+        None, description="MAVLink system id per slot; default slot i -> i + 1"
+    )
+    assign: Literal["sysid", "discovery"] = Field(
+        "sysid", description="map slots to sysids as listed, or in order of discovery"
+    )
+    rate_hz: Annotated[float, Field(gt=0, le=500)] = Field(50.0, description="control rate (Hz)")
+    command: Literal["attitude", "acceleration", "velocity"] = Field(
+        "acceleration", description="setpoint type streamed to the vehicles"
+    )
+
+
+class Mission(_Strict):
+    """A formation mission: everything one run needs."""
+
+    name: str = Field(description="short name used in reports")
+    description: str = Field("", description="free text")
+    vehicle: VehicleModel = Field(default_factory=VehicleModel)
+    control: Control = Field(default_factory=Control)
+    limits: Limits = Field(default_factory=Limits)
+    graph: Graph
+    formation: Formation
+    initial: Initial
+    target: Target
+    run: Run = Field(default_factory=Run)
+    gcs: GroundStation = Field(default_factory=GroundStation)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Mission:
+        ids = self.formation.vehicles
+        n = len(ids)
+        seen: set[int] = set()
+        for k, vid in enumerate(ids):
+            if vid in seen:
+                raise _KeyError(f"formation.vehicles[{k}]", f"vehicle {vid} is listed twice")
+            seen.add(vid)
+        for key, rows in (
+            ("formation.offsets_m", self.formation.offsets_m),
+            ("initial.positions_m", self.initial.positions_m),
+            ("initial.attitudes_rad", self.initial.attitudes_rad),
+        ):
+            if len(rows) != n:
+                raise _KeyError(key, f"expected {n} entries (one per vehicle), got {len(rows)}")
+        if self.gcs.sysids is not None:
+            if len(self.gcs.sysids) != n:
+                raise _KeyError(
+                    "gcs.sysids",
+                    f"expected {n} entries (one per vehicle), got {len(self.gcs.sysids)}",
+                )
+            if len(set(self.gcs.sysids)) != n:
+                raise _KeyError("gcs.sysids", "expected distinct system ids")
+        pairs: set[tuple[int, int]] = set()
+        for k, (src, dst) in enumerate(self.graph.edges):
+            for end, vid in (("from", src), ("to", dst)):
+                if vid not in seen:
+                    raise _KeyError(
+                        f"graph.edges[{k}]",
+                        f"{end} vehicle {vid} is not in formation.vehicles {ids}",
+                    )
+            if src == dst:
+                raise _KeyError(f"graph.edges[{k}]", f"self-loop {src} -> {dst}")
+            if (src, dst) in pairs:
+                raise _KeyError(f"graph.edges[{k}]", f"edge {src} -> {dst} is listed twice")
+            pairs.add((src, dst))
+        links = self.links()
+        if not topology.has_spanning_tree(links):
+            raise _KeyError(
+                "graph.edges",
+                "expected a directed spanning tree (some vehicle "
+                "whose information reaches every other); this graph has none",
+            )
+        in_range = topology.adjacency(
+            self.offsets().T, links, self.graph.range_m, 0, 1.0, np.ones(n, dtype=np.bool_)
+        )
+        if not topology.has_spanning_tree(in_range):
+            raise _KeyError(
+                "graph.range_m",
+                f"at the formation's own distances, the edges within "
+                f"R = {self.graph.range_m} m have no directed spanning tree",
+            )
+        if self.run.step_s > self.run.duration_s:
+            raise _KeyError("run.step_s", "expected a step shorter than run.duration_s")
+        return self
+
+    # --- Views the core uses (arrays, ENU).
+    @property
+    def n(self) -> int:
+        return len(self.formation.vehicles)
+
+    @property
+    def vehicle_ids(self) -> list[int]:
+        return list(self.formation.vehicles)
+
+    @property
+    def duration_s(self) -> float:
+        return self.run.duration_s
+
+    @property
+    def initial_positions(self) -> np.ndarray:
+        return np.array(self.initial.positions_m, dtype=float)
+
+    @property
+    def initial_attitudes(self) -> np.ndarray:
+        return np.array(self.initial.attitudes_rad, dtype=float)
+
+    def offsets(self) -> np.ndarray:
+        """(N, 3) desired offsets from the target."""
+        return np.array(self.formation.offsets_m, dtype=float)
+
+    def links(self) -> np.ndarray:
+        """(N, N) 0/1 matrix, links[i, j] = 1 when the edge j -> i is declared."""
+        index = {vid: k for k, vid in enumerate(self.formation.vehicles)}
+        links = np.zeros((self.n, self.n))
+        for src, dst in self.graph.edges:
+            links[index[dst], index[src]] = 1.0
+        return links
+
+    def sysids(self) -> list[int]:
+        """MAVLink system id per slot."""
+        return list(self.gcs.sysids) if self.gcs.sysids else [k + 1 for k in range(self.n)]
+
+    def with_law(self, law: str | None) -> Mission:
+        """This mission with ``control.law`` replaced (command-line override)."""
+        if law is None:
+            return self
+        return self.model_copy(update={"control": self.control.model_copy(update={"law": law})})
+
+    def with_adjacency(self, adjacency: str | None) -> Mission:
+        """This mission with ``graph.adjacency`` replaced."""
+        if adjacency is None:
+            return self
+        graph = self.graph.model_copy(update={"adjacency": adjacency})
+        return self.model_copy(update={"graph": graph})
+
+    def with_duration(self, duration_s: float | None) -> Mission:
+        """This mission with ``run.duration_s`` replaced."""
+        if duration_s is None:
+            return self
+        return self.model_copy(
+            update={"run": self.run.model_copy(update={"duration_s": duration_s})}
+        )
+
+
+class _KeyError(ValueError):
+    """A cross-field error tied to a key path (turned into a MissionError line)."""
+
+    def __init__(self, key: str, message: str) -> None:
+        super().__init__(message)
+        self.key = key
+        self.message = message
+
+
+def _key_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("helix", "line", "hover"):
+            continue  # the discriminated union's tag is not a key the user wrote
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def _describe(error: Any) -> str:
+    kind = error["type"]
+    if kind == "extra_forbidden":
+        return "unknown key (see docs/missions.md for the keys this section takes)"
+    if kind == "missing":
+        return "missing required key"
+    if kind == "finite_number":
+        return f"expected a finite number, got {error.get('input')!r}"
+    got = error.get("input")
+    shown = "" if isinstance(got, dict | list) else f", got {got!r}"
+    return f"{error['msg'][0].lower()}{error['msg'][1:]}{shown}"
+
+
+def parse_mission(data: dict[str, Any], source: str) -> Mission:
+    """Validate a decoded TOML document; ``source`` names it in messages."""
+    try:
+        return Mission.model_validate(data)
+    except ValidationError as exc:
+        lines = []
+        for error in exc.errors():
+            ctx = error.get("ctx") or {}
+            inner = ctx.get("error")
+            if isinstance(inner, _KeyError):
+                lines.append(f"{source}: {inner.key}: {inner.message}")
+            else:
+                lines.append(f"{source}: {_key_path(error['loc'])}: {_describe(error)}")
+        raise MissionError("\n".join(lines)) from None
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read and validate a mission file; raises MissionError with a message for the user."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise MissionError(f"{path}: no such mission file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MissionError(f"{path}: not valid TOML: {exc}") from None
+    return parse_mission(data, str(path))

@@ -1,0 +1,118 @@
+"""The offline closed loop: formation law, desired-angle reference, attitude law and Eq. 4, in
+lockstep at one fixed step (the study's runs; no I/O, no clock).
+
+Each step at time t_k: the position law and the graph from the current states (gcs.formation), the
+reference of the desired angles (sim.reference), the attitude inputs (sim.attitude), then one RK4
+step of the model with all inputs held (sim.dynamics). The compiled :func:`advance` runs a chunk of
+steps so a caller can show progress between chunks at no cost to the loop.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gcs.formation import Setup, formation_step
+from gcs.jit import jit
+from sim import reference
+from sim.attitude import AttitudeGains, attitude_inputs, bandwidth_attitude_gains, wrap
+from sim.dynamics import Airframe, rk4_step
+
+DIFFERENCE = 0
+FILTER = 1
+
+
+class InnerLoop(NamedTuple):
+    """The attitude side: gains and how its desired-angle derivatives are made."""
+
+    gains: AttitudeGains
+    reference_mode: int  # DIFFERENCE or FILTER
+    reference_omega: float
+    reference_zeta: float
+
+
+class Trace(NamedTuple):
+    """Samples at every step: time (K,), and (K, 3, N) positions, desired positions, angles and
+    desired angles."""
+
+    t: np.ndarray
+    p: np.ndarray
+    pd: np.ndarray
+    eta: np.ndarray
+    eta_d: np.ndarray
+
+
+def paper_inner_loop(k1: np.ndarray, k2: np.ndarray) -> InnerLoop:
+    """Eqs. 24-36 with the mission's gains, k0 = 1, sgn, and differenced desired angles."""
+    return InnerLoop(AttitudeGains(np.ones(3), k1, k2, 0.0), DIFFERENCE, 0.0, 0.0)
+
+
+def filtered_inner_loop(
+    omega: float, zeta: float, k2: float, boundary: float, reference_omega: float
+) -> InnerLoop:
+    """Eqs. 24-36 at bandwidth ``omega``, boundary layer, command-filtered desired angles."""
+    return InnerLoop(
+        bandwidth_attitude_gains(omega, zeta, k2, boundary), FILTER, reference_omega, 1.0
+    )
+
+
+def new_trace(steps: int, n: int) -> Trace:
+    """Preallocated samples for ``steps`` steps of ``n`` vehicles."""
+    return Trace(
+        np.zeros(steps),
+        np.zeros((steps, 3, n)),
+        np.zeros((steps, 3, n)),
+        np.zeros((steps, 3, n)),
+        np.zeros((steps, 3, n)),
+    )
+
+
+@jit
+def advance(
+    setup: Setup,
+    inner: InnerLoop,
+    af: Airframe,
+    x: np.ndarray,
+    ref: np.ndarray,
+    k0: int,
+    steps: int,
+    dt: float,
+    trace: Trace,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run steps k0 .. k0 + steps - 1 from state ``x`` (12, N) and reference ``ref`` (3, 3, N),
+    writing samples into ``trace``; returns the new (x, ref)."""
+    n = x.shape[1]
+    active = np.ones(n, dtype=np.bool_)
+    omega_r = np.zeros(n)
+    accel_ext = np.zeros((3, n))
+    u = np.zeros((4, n))
+    for k in range(k0, k0 + steps):
+        t = k * dt
+        p = np.ascontiguousarray(x[0:3])
+        v = np.ascontiguousarray(x[3:6])
+        eta = np.ascontiguousarray(x[6:9])
+        _, u1, eta_d, pd, _, _ = formation_step(setup, t, p, v, eta, active)
+        if k == 0:
+            ref[0] = eta_d  # at rest on the first command: no derivative kick
+        if inner.reference_mode == DIFFERENCE:
+            ref = reference.difference_update(ref, eta_d, dt)
+        else:
+            ref = reference.filter_update(
+                ref, eta_d, dt, inner.reference_omega, inner.reference_zeta
+            )
+        u[0] = u1
+        u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, inner.gains, omega_r)
+        trace.t[k] = t
+        trace.p[k] = p
+        trace.pd[k] = pd
+        trace.eta[k] = eta
+        for a in range(3):
+            trace.eta_d[k, a] = eta_d[a]
+        x = rk4_step(x, u, af, dt, omega_r, accel_ext)
+    return x, ref
+
+
+def attitude_error(trace: Trace) -> np.ndarray:
+    """(K, 3, N) angle minus desired angle, wrapped (Eq. 25)."""
+    return wrap(trace.eta - trace.eta_d)
