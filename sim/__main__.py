@@ -1,0 +1,135 @@
+"""``python -m sim``: ``study`` (the offline reproduction) and ``serve`` (the MAVLink emulator)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+import sim
+from gcs.mission import Mission, MissionError, load_mission
+
+MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
+
+
+def _missions(names: list[str]) -> list[Path]:
+    if names:
+        return [Path(n) for n in names]
+    return sorted(MISSIONS_DIR.glob("*.toml"))
+
+
+def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("study", help="reproduce the paper's study offline (Tables 6-8, Figs. 3-8)")
+    p.add_argument(
+        "missions",
+        nargs="*",
+        metavar="MISSION",
+        help="mission files (default: every file in missions/)",
+    )
+    p.add_argument("--adjacency", choices=("constant", "weighted", "both"), default="both")
+    p.add_argument(
+        "--law",
+        choices=("paper", "literal", "improved"),
+        default=None,
+        help="override each mission's control.law",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="override each mission's run.duration_s",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/study"),
+        metavar="DIR",
+        help="directory for the figures (default out/study)",
+    )
+    p.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the study's JSON here (default DIR/study.json)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+
+
+def _variants(path: Path, args: argparse.Namespace) -> list[Mission]:
+    base = load_mission(path).with_law(args.law).with_duration(args.duration)
+    modes = ("constant", "weighted") if args.adjacency == "both" else (args.adjacency,)
+    return [base.with_adjacency(m) for m in modes]
+
+
+def study(args: argparse.Namespace, console: Console) -> int:
+    """Run every mission x adjacency, print the tables, write JSON and figures."""
+    from sim import figures, tables
+    from sim import study as runner
+
+    if args.duration is not None and args.duration <= 0:
+        console.print("[red]--duration: expected a positive number of seconds")
+        return 2
+    try:
+        missions = [m for path in _missions(args.missions) for m in _variants(path, args)]
+    except MissionError as exc:
+        console.print(f"[red]{exc}", highlight=False)
+        return 2
+    if not missions:
+        console.print(f"[red]no mission files found in {MISSIONS_DIR}")
+        return 2
+    total = sum(round(m.duration_s / m.run.step_s) + 1 for m in missions)
+    results = []
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as progress:
+        task = progress.add_task("study", total=total)
+        for mission in missions:
+            label = f"{mission.name}/{mission.graph.adjacency}/{mission.control.law}"
+            progress.update(task, description=label)
+            results.append(runner.run(mission, lambda k: progress.advance(task, k)))
+    summaries = [r.summary() for r in results]
+    tables.table6(summaries, console)
+    tables.settling(summaries, console)
+    tables.axis_statistics(summaries, console)
+    tables.divergences(summaries, console)
+    json_path = args.json or args.out / "study.json"
+    runner.write_json(results, json_path)
+    console.print(f"JSON: {json_path}")
+    if not args.no_figures:
+        for r in results:
+            figures.write_figures(r, args.out)
+        console.print(f"figures: {args.out}/")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {sim.__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _study_parser(sub)
+    try:
+        from sim import serve
+    except ImportError:  # the emulator is optional until it lands
+        serve = None  # type: ignore[assignment]
+    if serve is not None:
+        serve.add_arguments(sub.add_parser("serve", help="run the MAVLink emulator"))
+    args = parser.parse_args(argv)
+    # Tables are wide; keep them whole when the output is a file or a pipe.
+    console = Console() if sys.stdout.isatty() else Console(width=180)
+    if args.command == "study":
+        return study(args, console)
+    return int(serve.run(args))  # type: ignore[union-attr]
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""The offline study: the paper's runs in lockstep, their metrics, tables, JSON and figures."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs import topology
+from gcs.formation import setup_from_mission
+from gcs.mission import Mission
+from sim import lockstep, metrics
+from sim.dynamics import Airframe, initial_state
+
+CHUNK_S = 1.0  # progress granularity; the compiled loop runs a whole chunk per call
+DIVERGED_M = 1e3  # a run whose error passes this is stopped and reported as diverged
+
+
+def airframe(mission: Mission) -> Airframe:
+    """Eq. 4's parameters from a mission."""
+    v = mission.vehicle
+    ix, iy, iz = v.inertia_kgm2
+    return Airframe(v.mass_kg, v.arm_length_m, v.gravity_mps2, ix, iy, iz, v.rotor_inertia_kgm2)
+
+
+def inner_loop(mission: Mission) -> lockstep.InnerLoop:
+    """The attitude side of a run: the paper's (paper, literal) or the improved one."""
+    c = mission.control
+    if c.law == "improved":
+        im = c.improved
+        return lockstep.filtered_inner_loop(
+            im.attitude_bandwidth_radps,
+            im.attitude_damping,
+            c.attitude_k2[0],
+            im.attitude_boundary_radps,
+            im.reference_bandwidth_radps,
+        )
+    return lockstep.paper_inner_loop(np.array(c.attitude_k1), np.array(c.attitude_k2))
+
+
+@dataclass
+class RunResult:
+    """One mission under one law and adjacency mode."""
+
+    mission: Mission
+    trace: lockstep.Trace
+    diverged_at_s: float | None
+    eigenvalues: np.ndarray
+    pos_err: np.ndarray = field(init=False)  # (K, 3, N)
+    att_err: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.pos_err = self.trace.p - self.trace.pd
+        self.att_err = lockstep.attitude_error(self.trace)
+
+    @property
+    def label(self) -> str:
+        return f"{self.mission.name}/{self.mission.graph.adjacency}/{self.mission.control.law}"
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON record of this run (the schema of issue 2)."""
+        t = self.trace.t
+        pos_rmse = metrics.rmse(self.pos_err)
+        att_rmse = metrics.rmse(self.att_err)
+        after10 = metrics.rmse(self.pos_err, t >= 10.0)
+        final = np.linalg.norm(self.pos_err[-1], axis=0)
+        settle_p = metrics.settling_times(t, self.pos_err, metrics.POSITION_BAND_M)
+        settle_a = metrics.settling_times(t, self.att_err, metrics.ATTITUDE_BAND_RAD)
+        settle = np.vstack([settle_p, settle_a])
+        stats_p = metrics.axis_statistics(self.pos_err)
+        stats_a = metrics.axis_statistics(self.att_err)
+        uavs = []
+        for i, vid in enumerate(self.mission.vehicle_ids):
+            uavs.append(
+                {
+                    "id": vid,
+                    "pos_rmse_m": _num(pos_rmse[i]),
+                    "att_rmse_rad": _num(att_rmse[i]),
+                    "pos_rmse_after_10s_m": _num(after10[i]),
+                    "att_rmse_after_10s_rad": _num(metrics.rmse(self.att_err, t >= 10.0)[i]),
+                    "final_pos_err_m": _num(final[i]),
+                    "settling_s": {ax: _num(settle[a, i]) for a, ax in enumerate(metrics.AXES)},
+                }
+            )
+        return {
+            "mission": self.mission.name,
+            "adjacency": self.mission.graph.adjacency,
+            "law": self.mission.control.law,
+            "duration_s": self.mission.duration_s,
+            "step_s": self.mission.run.step_s,
+            "diverged_at_s": self.diverged_at_s,
+            "laplacian_eigenvalues": [[_num(z.real), _num(z.imag)] for z in self.eigenvalues],
+            "settling_band": {
+                "position_m": metrics.POSITION_BAND_M,
+                "attitude_rad": metrics.ATTITUDE_BAND_RAD,
+            },
+            "axis_statistics": {
+                name: {
+                    ax: _num(v)
+                    for ax, v in zip(
+                        metrics.AXES, np.concatenate([stats_p[name], stats_a[name]]), strict=True
+                    )
+                }
+                for name in ("mean", "mse", "mae")
+            },
+            "uavs": uavs,
+        }
+
+
+def _num(value: float) -> float | None:
+    """A JSON number, or null for NaN / infinity (a signal that never settled, a divergence)."""
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
+def formation_eigenvalues(mission: Mission) -> np.ndarray:
+    """Laplacian eigenvalues of the graph gated at the desired formation's own distances."""
+    setup = setup_from_mission(mission)
+    a = topology.adjacency(
+        setup.offsets,
+        setup.links,
+        setup.range_m,
+        setup.adjacency_mode,
+        setup.eta,
+        np.ones(mission.n, dtype=np.bool_),
+    )
+    return topology.laplacian_eigenvalues(a)
+
+
+def run(mission: Mission, on_progress: Callable[[int], None] | None = None) -> RunResult:
+    """Simulate one mission for its duration at its step; ``on_progress(steps)`` after chunks."""
+    dt = mission.run.step_s
+    steps = round(mission.duration_s / dt) + 1  # samples at t = 0, dt, ..., duration
+    setup = setup_from_mission(mission)
+    inner = inner_loop(mission)
+    af = airframe(mission)
+    x = initial_state(mission.initial_positions, mission.initial_attitudes)
+    ref = np.zeros((3, 3, mission.n))
+    trace = lockstep.new_trace(steps, mission.n)
+    chunk = max(1, round(CHUNK_S / dt))
+    done = 0
+    diverged_at = None
+    while done < steps:
+        count = min(chunk, steps - done)
+        x, ref = lockstep.advance(setup, inner, af, x, ref, done, count, dt, trace)
+        done += count
+        if on_progress is not None:
+            on_progress(count)
+        err = trace.p[done - 1] - trace.pd[done - 1]
+        if not (np.all(np.isfinite(x)) and np.all(np.abs(err) < DIVERGED_M)):
+            diverged_at = float(trace.t[done - 1])
+            if on_progress is not None:
+                on_progress(steps - done)
+            trace = lockstep.Trace(*(a[:done] for a in trace))
+            break
+    return RunResult(mission, trace, diverged_at, formation_eigenvalues(mission))
+
+
+def write_json(results: list[RunResult], path: Path) -> None:
+    """The study's JSON: {"runs": [...]} (issue 2's schema, plus settling bands and Table 8)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"runs": [r.summary() for r in results]}, indent=1) + "\n")

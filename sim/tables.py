@@ -1,0 +1,94 @@
+"""The study's terminal tables, in the layout of the paper's Tables 6-8, beside its numbers."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from sim import metrics
+from sim.paper_tables import TABLE6
+
+
+def _f(value: float | None, digits: int = 4) -> str:
+    return "never" if value is None else f"{value:.{digits}f}"
+
+
+def table6(summaries: list[dict[str, Any]], console: Console) -> None:
+    """Per-UAV positional (m) and attitude (rad) RMSE, constant vs weighted, ours | paper."""
+    by_key = {(s["mission"], s["law"], s["adjacency"]): s for s in summaries}
+    for law in sorted({s["law"] for s in summaries}):
+        table = Table(title=f"Table 6 — RMSE over the run, law = {law} (ours | paper)")
+        table.add_column("formation")
+        table.add_column("UAV", justify="right")
+        for adj in ("constant", "weighted"):
+            table.add_column(f"{adj}: pos (m)", justify="right")
+            table.add_column(f"{adj}: att (rad)", justify="right")
+        for mission in dict.fromkeys(s["mission"] for s in summaries if s["law"] == law):
+            runs = {adj: by_key.get((mission, law, adj)) for adj in ("constant", "weighted")}
+            n = max(len(r["uavs"]) for r in runs.values() if r)
+            for i in range(n):
+                row = [mission if i == 0 else "", str(i + 1)]
+                for adj, r in runs.items():
+                    paper = TABLE6.get(mission, {}).get(adj)
+                    ref = paper[i] if paper and i < len(paper) else None
+                    for col, key in ((0, "pos_rmse_m"), (1, "att_rmse_rad")):
+                        if r is None:
+                            row.append("—")
+                            continue
+                        ours = _f(r["uavs"][i][key])
+                        row.append(f"{ours} | {ref[col]:.4f}" if ref else ours)
+                table.add_row(*row)
+            table.add_section()
+        console.print(table)
+
+
+def settling(summaries: list[dict[str, Any]], console: Console) -> None:
+    """Per-UAV settling times (Table 7's metric)."""
+    table = Table(
+        title=(
+            f"Table 7 metric — settling time (s): last entry into the band "
+            f"|e| <= {metrics.POSITION_BAND_M} m (x, y, z), "
+            f"{metrics.ATTITUDE_BAND_RAD} rad (angles)"
+        )
+    )
+    for col in ("run", "UAV", *metrics.AXES, "final err (m)"):
+        table.add_column(col, justify="right" if col != "run" else "left")
+    for s in summaries:
+        for i, u in enumerate(s["uavs"]):
+            label = f"{s['mission']}/{s['adjacency']}/{s['law']}" if i == 0 else ""
+            table.add_row(
+                label,
+                str(u["id"]),
+                *(_f(u["settling_s"][ax], 2) for ax in metrics.AXES),
+                _f(u["final_pos_err_m"], 5),
+            )
+        table.add_section()
+    console.print(table)
+
+
+def axis_statistics(summaries: list[dict[str, Any]], console: Console) -> None:
+    """Mean error, MSE and MAE per axis over all UAVs (Table 8's metrics)."""
+    table = Table(title="Table 8 metrics — mean / MSE / MAE per axis over all UAVs and samples")
+    table.add_column("run")
+    table.add_column("metric")
+    for ax in metrics.AXES:
+        table.add_column(ax, justify="right")
+    for s in summaries:
+        for k, name in enumerate(("mean", "mse", "mae")):
+            label = f"{s['mission']}/{s['adjacency']}/{s['law']}" if k == 0 else ""
+            stats = s["axis_statistics"][name]
+            table.add_row(label, name, *(f"{stats[ax]:.3e}" for ax in metrics.AXES))
+        table.add_section()
+    console.print(table)
+
+
+def divergences(summaries: list[dict[str, Any]], console: Console) -> None:
+    """One line per run that diverged."""
+    for s in summaries:
+        if s["diverged_at_s"] is not None:
+            console.print(
+                f"[bold red]{s['mission']}/{s['adjacency']}/{s['law']}: diverged at "
+                f"t = {s['diverged_at_s']:.1f} s (error > 1 km or non-finite state)"
+            )
