@@ -1,0 +1,210 @@
+"""``python -m gcs``: fly a formation mission over MAVLink, or demo it against the emulator.
+
+Exit codes: 0 flown and landed, 1 the flight failed (the report says which vehicle and step),
+2 a user mistake (one line on stderr, never a traceback), 130 interrupted (everyone landed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import datetime as dt
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from gcs import __version__
+from gcs.link import LinkError, load_signing_key, parse_url
+from gcs.mission import Mission, MissionError, load_mission
+from gcs.setpoints import COMMAND_KINDS
+from gcs.station import Options, Station
+
+MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
+DEFAULT_DEMO_MISSION = MISSIONS_DIR / "cube.toml"
+LAWS = ("paper", "literal", "improved")
+
+
+class UsageError(Exception):
+    """A mistake on the command line: printed as one line, exit code 2."""
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _add_flight_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--command",
+        choices=COMMAND_KINDS,
+        help="setpoint type streamed to the vehicles (default: the mission's, else acceleration)",
+    )
+    p.add_argument("--law", choices=LAWS, help="override the mission's formation law")
+    p.add_argument(
+        "--rate", type=_positive, metavar="HZ", help="control rate (default: mission, else 50)"
+    )
+    p.add_argument(
+        "--log",
+        type=Path,
+        metavar="DIR",
+        help="directory for flight.tlog, ticks.csv and report.json (default: logs/MISSION-TIME)",
+    )
+    p.add_argument("--no-arm", action="store_true", help="connect, check and stream; never arm")
+    p.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key")
+    p.add_argument("--no-status", action="store_true", help="no live status table")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m gcs",
+        description="Ground station flying PX4 multirotors in formation over MAVLink.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="cmd", required=True, metavar="{fly,demo}")
+
+    fly = sub.add_parser("fly", help="fly a mission file against PX4 vehicles (SITL or real)")
+    fly.add_argument("mission", type=Path, help="mission file (missions/*.toml)")
+    fly.add_argument(
+        "--connect",
+        action="append",
+        metavar="URL",
+        help="udpin://HOST:PORT or udpout://HOST:PORT; repeatable "
+        "(default: udpin://127.0.0.1:14540+i for vehicle i, PX4 SITL's layout)",
+    )
+    fly.add_argument(
+        "--time-scale",
+        type=_positive,
+        default=1.0,
+        help="GCS clock rate for an emulator run at --speed F (default 1: real time)",
+    )
+    _add_flight_options(fly)
+
+    demo = sub.add_parser("demo", help="start the bundled emulator and fly a mission against it")
+    demo.add_argument(
+        "mission", type=Path, nargs="?", default=DEFAULT_DEMO_MISSION, help="default: cube"
+    )
+    demo.add_argument(
+        "--speed", type=_positive, default=1.0, help="emulator speed-up (the GCS follows it)"
+    )
+    demo.add_argument(
+        "--sim-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="extra argument for `python -m sim serve` (repeatable, e.g. --sim-arg=--seed=3)",
+    )
+    _add_flight_options(demo)
+    return parser
+
+
+def _options(args: argparse.Namespace, mission: Mission, time_scale: float) -> Options:
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    urls = list(getattr(args, "connect", None) or [])
+    for url in urls:
+        parse_url(url)  # refuse a bad URL before anything starts
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
+    return Options(
+        urls=urls,
+        command=args.command or mission.gcs.command,
+        rate_hz=args.rate or mission.gcs.rate_hz,
+        log_dir=args.log or Path("logs") / f"{mission.name}-{stamp}",
+        arm=not args.no_arm,
+        signing_key=key,
+        time_scale=time_scale,
+        live=not args.no_status,
+    )
+
+
+async def _fly(mission: Mission, options: Options, console: Console) -> dict[str, Any]:
+    station = Station(mission, options, console)
+    assert options.log_dir is not None
+    return await station.run(options.log_dir / "report.json")
+
+
+async def _demo(
+    mission: Mission,
+    mission_path: Path,
+    options: Options,
+    speed: float,
+    sim_args: list[str],
+    console: Console,
+) -> dict[str, Any]:
+    """Start ``python -m sim serve`` for the mission, fly it, stop the emulator."""
+    assert options.log_dir is not None
+    options.log_dir.mkdir(parents=True, exist_ok=True)
+    sim_log = (options.log_dir / "sim.log").open("wb")
+    cmd = [sys.executable, "-m", "sim", "serve", "--mission", str(mission_path)]
+    cmd += ["--speed", f"{speed:g}", *sim_args]
+    console.print(f"starting the emulator: {' '.join(cmd[1:])}")
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, stdin=asyncio.subprocess.DEVNULL, stdout=sim_log, stderr=asyncio.subprocess.STDOUT
+    )
+    try:
+        fly = asyncio.ensure_future(_fly(mission, options, console))
+        exited = asyncio.ensure_future(proc.wait())
+        done, _ = await asyncio.wait({fly, exited}, return_when=asyncio.FIRST_COMPLETED)
+        if fly not in done:
+            fly.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await fly
+            raise UsageError(
+                f"the emulator exited with code {proc.returncode} before the flight ended "
+                f"(see {options.log_dir / 'sim.log'})"
+            )
+        return fly.result()
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                await asyncio.wait_for(proc.wait(), 10.0)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
+        sim_log.close()
+
+
+def _print_report(report: dict[str, Any], console: Console) -> None:
+    print(json.dumps(report, indent=2))
+    if report.get("failure"):
+        console.print(f"[bold red]flight failed: {report['failure']}[/]")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    console = Console(stderr=True)
+    try:
+        mission = load_mission(args.mission).with_law(args.law)
+        scale = args.speed if args.cmd == "demo" else args.time_scale
+        options = _options(args, mission, scale)
+        if args.cmd == "demo":
+            coro = _demo(mission, args.mission, options, args.speed, args.sim_arg, console)
+        else:
+            coro = _fly(mission, options, console)
+        report = asyncio.run(coro)
+    except (MissionError, LinkError, UsageError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    _print_report(report, console)
+    if options.log_dir is not None:
+        console.print(f"logs and report in {options.log_dir}")
+    if report["outcome"] == "aborted":
+        return 130
+    return 0 if report["outcome"] == "ok" else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""What a flight leaves behind: a CSV per tick, the JSON report, and the live terminal status.
+
+The CSV and the metrics are written as the flight goes (the CSV is flushed every second), so an
+error or Ctrl-C never loses what was already recorded. Errors are measured in the shared ENU
+frame against the law's desired positions; the formation clock starts at 0 when the formation
+phase starts, as in the offline study, so RMSEs compare one to one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from rich.table import Table
+
+from gcs.fleet import Fleet
+from gcs.sequence import Phase, Tick
+
+AFTER_S = 10.0
+
+
+class Recorder:
+    """Per-tick CSV, formation-error metrics and tick jitter of one flight."""
+
+    def __init__(
+        self, log_dir: Path | None, mission: str, command: str, rate_hz: float, fleet: Fleet
+    ) -> None:
+        self.mission, self.command, self.rate_hz, self.fleet = mission, command, rate_hz, fleet
+        n = fleet.n
+        self.sq = np.zeros(n)
+        self.count = np.zeros(n)
+        self.sq_after = np.zeros(n)
+        self.count_after = np.zeros(n)
+        self.final = np.full(n, math.nan)
+        self.error = np.full(n, math.nan)
+        self.ticks_sent = np.zeros(n, dtype=int)
+        self.jitter_ms: list[float] = []
+        self._csv_file: IO[str] | None = None
+        self._csv: Any = None
+        self._last_flush = -math.inf
+        if log_dir is not None:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            self._csv_file = (log_dir / "ticks.csv").open("w", newline="")
+            self._csv = csv.writer(self._csv_file)
+            cols = ["t", "phase", "formation_t"]
+            for k in range(n):
+                cols += [
+                    f"{name}{k}"
+                    for name in ("x", "y", "z", "xd", "yd", "zd", "err", "ax", "ay", "az")
+                ]
+                cols += [f"active{k}", f"sent{k}"]
+            self._csv.writerow(cols)
+
+    def record(self, tick: Tick, jitter_ms: float) -> None:
+        """One control tick: metrics during the formation phase, and a CSV row."""
+        self.jitter_ms.append(jitter_ms)
+        self.ticks_sent += tick.sent
+        n = self.fleet.n
+        err = np.full(n, math.nan)
+        if tick.target is not None:
+            err = np.linalg.norm(tick.p - tick.target, axis=0)
+            self.error = err
+        if tick.phase == Phase.FORMATION and tick.formation_t is not None:
+            ok = tick.active & np.isfinite(err)
+            e2 = np.where(ok, err, 0.0) ** 2
+            self.sq += e2
+            self.count += ok
+            if tick.formation_t >= AFTER_S:
+                self.sq_after += e2
+                self.count_after += ok
+            self.final = np.where(ok, err, self.final)
+        if self._csv is None or self._csv_file is None:
+            return
+        row: list[object] = [f"{tick.now:.4f}", tick.phase.value, _fmt(tick.formation_t)]
+        target = tick.target if tick.target is not None else np.full((3, n), math.nan)
+        accel = tick.accel if tick.accel is not None else np.full((3, n), math.nan)
+        for k in range(n):
+            row += [_fmt(x) for x in (*tick.p[:, k], *target[:, k], err[k], *accel[:, k])]
+            row += [int(tick.active[k]), int(tick.sent[k])]
+        self._csv.writerow(row)
+        if tick.now - self._last_flush >= 1.0:
+            self._last_flush = tick.now
+            self._csv_file.flush()
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON report."""
+        vehicles = []
+        for k, vehicle in enumerate(self.fleet.slots):
+            vehicles.append(
+                {
+                    "sysid": vehicle.sysid if vehicle is not None else None,
+                    "slot": k,
+                    "pos_rmse_m": _rmse(self.sq[k], self.count[k]),
+                    "pos_rmse_after_10s_m": _rmse(self.sq_after[k], self.count_after[k]),
+                    "final_pos_err_m": _num(self.final[k]),
+                    "ticks_sent": int(self.ticks_sent[k]),
+                    "stale_events": vehicle.stale_events if vehicle is not None else 0,
+                }
+            )
+        # The first tick has no deadline before it; the rest measure the schedule.
+        jit = np.abs(np.array(self.jitter_ms[1:] or [0.0]))
+        return {
+            "mission": self.mission,
+            "command": self.command,
+            "rate_hz": self.rate_hz,
+            "vehicles": vehicles,
+            "tick_jitter_ms": {
+                "p50": float(np.percentile(jit, 50)),
+                "p99": float(np.percentile(jit, 99)),
+                "max": float(jit.max()),
+            },
+        }
+
+    def write(self, path: Path, extra: dict[str, Any]) -> dict[str, Any]:
+        report = self.summary() | extra
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(report, indent=2) + "\n")
+        return report
+
+    def close(self) -> None:
+        if self._csv_file is not None:
+            self._csv_file.close()
+            self._csv_file = None
+            self._csv = None
+
+
+def status_table(fleet: Fleet, recorder: Recorder, phase: str, now: float) -> Table:
+    """Live status: per vehicle mode, arming, landed state, formation error, link age."""
+    table = Table(title=f"{recorder.mission}: {phase}", expand=False)
+    for col in ("slot", "sysid", "mode", "armed", "landed", "error m", "link age s", "note"):
+        table.add_column(col)
+    for k, vehicle in enumerate(fleet.slots):
+        if vehicle is None:
+            table.add_row(str(k), "-", "waiting", "", "", "", "", "")
+            continue
+        note = "released" if vehicle.released else ("stale" if vehicle.stale else "")
+        age = vehicle.link_age(now)
+        table.add_row(
+            str(k),
+            str(vehicle.sysid),
+            vehicle.mode,
+            "yes" if vehicle.armed else "no",
+            vehicle.landed_state.name if vehicle.landed_state is not None else "?",
+            "" if math.isnan(recorder.error[k]) else f"{recorder.error[k]:.3f}",
+            "-" if math.isinf(age) else f"{age:.2f}",
+            note,
+        )
+    return table
+
+
+def _rmse(sq: float, count: float) -> float | None:
+    return float(math.sqrt(sq / count)) if count else None
+
+
+def _num(x: float) -> float | None:
+    return None if math.isnan(x) else float(x)
+
+
+def _fmt(x: float | None) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{x:.4f}"

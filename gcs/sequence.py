@@ -1,0 +1,474 @@
+"""The flight sequence as a sans-I/O state machine, one :meth:`Sequence.tick` per control tick.
+
+CONNECT   every vehicle's heartbeat, pre-arm health (SYS_STATUS PREARM_CHECK), position and
+          attitude, hover thrust (attitude command), geodetic origin (or the mission's offsets)
+STREAM    ground-idle setpoints for at least ``stream_s`` (PX4 refuses to arm in OFFBOARD
+          until setpoints arrive, FACTS.md)
+OFFBOARD  DO_SET_MODE(1, 6) to all, until every heartbeat says OFFBOARD
+ARM       ARM (400, p1 = 1) to all, retried while PX4 answers TEMPORARILY_REJECTED
+GOTO      a PD flight to the mission's initial positions (Tables 3-5); vehicles whose initial
+          height is ~0 stay on the ground until the law lifts them
+FORMATION the formation law at ``rate_hz`` for the mission's duration; the formation clock
+          starts at 0 here
+LAND      NAV_LAND to every vehicle still commanded, until all of them are disarmed
+DONE / FAILED
+
+Every step has a timeout; a failure names the vehicle and the step, and lands whoever is armed.
+:meth:`Sequence.abort` (Ctrl-C) lands everyone from any airborne step.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs import px4, setpoints
+from gcs.fleet import Fleet, FleetState
+from gcs.formation import Commands, Formation
+from gcs.setpoints import CommandKind, SafetyLimits
+from gcs.vehicle import Vehicle
+
+DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+class Phase(enum.Enum):
+    CONNECT = "connect"
+    STREAM = "stream"
+    OFFBOARD = "offboard"
+    ARM = "arm"
+    GOTO = "goto"
+    FORMATION = "formation"
+    LAND = "land"
+    DONE = "done"
+    FAILED = "failed"
+
+
+AIRBORNE = (Phase.OFFBOARD, Phase.ARM, Phase.GOTO, Phase.FORMATION)
+# Initial heights below this stay on the ground during GOTO ("initial z ~ 0").
+GROUND_HEIGHT_M = 0.2
+# GOTO PD (critically damped, 1 s time constant), acceleration budget (m/s^2).
+GOTO_KP = 1.0
+GOTO_KD = 2.0
+GOTO_ACCEL_MAX = 3.0
+ARM_RETRY_S = 0.5
+
+
+@dataclass(frozen=True)
+class Config:
+    """Timeouts (s of the GCS clock) and choices of one flight."""
+
+    command: CommandKind = "acceleration"
+    arm: bool = True
+    connect_timeout_s: float = 30.0
+    origin_wait_s: float = 3.0
+    stream_s: float = 1.0
+    mode_timeout_s: float = 5.0
+    arm_timeout_s: float = 8.0
+    goto_timeout_s: float = 45.0
+    goto_tolerance_m: float = 0.3
+    goto_speed_tolerance_mps: float = 0.3
+    land_timeout_s: float = 120.0
+    use_geodetic: bool = True
+
+
+# (target positions, accelerations sent, who got a setpoint) of one tick's step.
+_Out = tuple[np.ndarray | None, np.ndarray | None, np.ndarray]
+
+
+class Tick(NamedTuple):
+    """What one tick saw and sent, for the report (shared ENU frame, slot order)."""
+
+    now: float
+    phase: Phase
+    formation_t: float | None
+    p: np.ndarray
+    v: np.ndarray
+    target: np.ndarray | None  # desired (formation) or goto positions
+    accel: np.ndarray | None  # acceleration sent (after safety)
+    active: np.ndarray
+    sent: np.ndarray
+
+
+@dataclass
+class Sequence:
+    """Drives a :class:`Fleet` from connection to landing with a :class:`Formation`."""
+
+    fleet: Fleet
+    formation: Formation
+    limits: SafetyLimits
+    mass: float
+    g: float
+    duration_s: float
+    config: Config = field(default_factory=Config)
+
+    phase: Phase = Phase.CONNECT
+    phase_since: float | None = None
+    formation_t0: float | None = None
+    failure: str | None = None
+    aborted: bool = False
+    messages: list[str] = field(default_factory=list)
+    _ready_at: float | None = None
+    _tree: bool = True
+    _close: bool = False
+    _arm_tried: dict[int, float] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ control
+    def abort(self, now: float, reason: str = "interrupted") -> None:
+        """Ctrl-C: land everyone from any airborne step; stop before arming otherwise."""
+        if self.aborted or self.phase in (Phase.LAND, Phase.DONE, Phase.FAILED):
+            return
+        self.aborted = True
+        self._say(f"{reason}: landing all vehicles")
+        if self.phase in AIRBORNE:
+            self._land(now)
+        else:
+            self._enter(Phase.DONE, now)
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in (Phase.DONE, Phase.FAILED)
+
+    def _say(self, text: str) -> None:
+        self.messages.append(text)
+
+    def _enter(self, phase: Phase, now: float) -> None:
+        self.phase, self.phase_since = phase, now
+        self._say(f"step {phase.value}")
+
+    def _fail(self, now: float, text: str) -> None:
+        self.failure = text
+        self._say(f"FAILED: {text}")
+        if self.phase in AIRBORNE and any(v.armed for v in self.fleet.vehicles):
+            self._land(now)
+        else:
+            self._enter(Phase.FAILED, now)
+
+    def _land(self, now: float) -> None:
+        for vehicle in self.fleet.vehicles:
+            if vehicle.armed and not vehicle.released:
+                vehicle.land(now)
+        self._enter(Phase.LAND, now)
+
+    def _elapsed(self, now: float) -> float:
+        if self.phase_since is None:
+            self.phase_since = now
+        return now - self.phase_since
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, now: float) -> Tick:
+        """Advance the sequence to ``now`` and queue every vehicle's messages for this tick."""
+        for vehicle in self.fleet.vehicles:
+            vehicle.poll(now)
+        state = self.fleet.state(now)
+        n = self.fleet.n
+        target: np.ndarray | None = None
+        accel: np.ndarray | None = None
+        formation_t: float | None = None
+        sent = np.zeros(n, dtype=bool)
+        elapsed = self._elapsed(now)
+        phase = self.phase
+
+        if phase == Phase.CONNECT:
+            self._connect(now, elapsed)
+        elif phase == Phase.STREAM:
+            sent = self._idle_all(now, state)
+            if elapsed >= self.config.stream_s:
+                if not self.config.arm:
+                    self._say("--no-arm: setpoint stream checked, not switching mode or arming")
+                    self._enter(Phase.DONE, now)
+                else:
+                    for vehicle in self.fleet.vehicles:
+                        vehicle.set_mode(px4.Px4Mode.OFFBOARD, now)
+                    self._enter(Phase.OFFBOARD, now)
+        elif phase == Phase.OFFBOARD:
+            sent = self._idle_all(now, state)
+            self._await_all(
+                now,
+                elapsed,
+                lambda v: v.in_offboard,
+                self.config.mode_timeout_s,
+                "did not enter OFFBOARD",
+                self._start_arming,
+            )
+        elif phase == Phase.ARM:
+            sent = self._idle_all(now, state)
+            for vehicle in self.fleet.vehicles:
+                rejected = vehicle.ack(ARM_DISARM) == px4.AckResult.TEMPORARILY_REJECTED
+                due = now - self._arm_tried.get(vehicle.sysid, now) >= ARM_RETRY_S
+                if rejected and due and not vehicle.armed:
+                    self._arm_tried[vehicle.sysid] = now
+                    vehicle.arm(now)  # PX4 refuses until its health settles; retry
+            self._await_all(
+                now,
+                elapsed,
+                lambda v: v.armed,
+                self.config.arm_timeout_s,
+                "did not arm",
+                self._start_goto,
+            )
+        elif phase == Phase.GOTO:
+            target, accel, sent = self._goto(now, elapsed, state)
+        elif phase == Phase.FORMATION:
+            formation_t = now - (self.formation_t0 or now)
+            target, accel, sent = self._fly_formation(now, formation_t, state)
+        elif phase == Phase.LAND:
+            self._landing(now, elapsed)
+
+        active = state.fresh & np.array([v is not None and v.commanded for v in self.fleet.slots])
+        return Tick(now, phase, formation_t, state.p, state.v, target, accel, active, sent)
+
+    # ------------------------------------------------------------------ steps
+    def _missing(self, vehicle: Vehicle | None, slot: int, now: float) -> str | None:
+        if vehicle is None:
+            return f"slot {slot}: no autopilot heartbeat (discovery)"
+        name = f"vehicle {vehicle.sysid} (slot {slot})"
+        if vehicle.heartbeat_at is None:
+            return f"{name}: no HEARTBEAT"
+        if not vehicle.prearm_ok:
+            return f"{name}: pre-arm checks not passing (SYS_STATUS PREARM_CHECK clear)"
+        if not vehicle.has_state() or vehicle.stale:
+            return f"{name}: no LOCAL_POSITION_NED / ATTITUDE stream"
+        if self.config.command == "attitude" and vehicle.hover_thrust is None:
+            return f"{name}: MPC_THR_HOVER not read (PARAM_VALUE)"
+        if vehicle.armed:
+            return f"{name}: already armed ({vehicle.mode}); land and disarm it first"
+        return None
+
+    def _connect(self, now: float, elapsed: float) -> None:
+        missing = [self._missing(v, k, now) for k, v in enumerate(self.fleet.slots)]
+        blockers = [m for m in missing if m is not None]
+        if not blockers:
+            if self._ready_at is None:
+                self._ready_at = now
+            have_origins = all(v.origin is not None for v in self.fleet.vehicles)
+            if have_origins or now - self._ready_at >= self.config.origin_wait_s:
+                source = self.fleet.place(self.config.use_geodetic and have_origins)
+                if source == "mission":
+                    self._say("shared frame from the mission's initial positions (no origins)")
+                else:
+                    self._say("shared frame from the vehicles' geodetic origins")
+                self._enter(Phase.STREAM, now)
+            return
+        if elapsed >= self.config.connect_timeout_s:
+            self._fail(now, f"connect: {'; '.join(blockers)} after {elapsed:.0f} s")
+
+    def _await_all(
+        self,
+        now: float,
+        elapsed: float,
+        done: Callable[[Vehicle], bool],
+        timeout: float,
+        what: str,
+        then: Callable[[float], None],
+    ) -> None:
+        late = [v for v in self.fleet.vehicles if not done(v)]
+        if not late:
+            then(now)
+            return
+        refused = [v for v in late if _refused(v)]
+        if refused or elapsed >= timeout:
+            v = (refused or late)[0]
+            detail = _ack_detail(v)
+            self._fail(
+                now,
+                f"{self.phase.value}: vehicle {v.sysid} (slot {v.slot}) {what} within "
+                f"{timeout:g} s ({v.mode}{detail})",
+            )
+
+    def _start_arming(self, now: float) -> None:
+        for vehicle in self.fleet.vehicles:
+            self._arm_tried[vehicle.sysid] = now
+            vehicle.arm(now)
+        self._enter(Phase.ARM, now)
+
+    def _start_goto(self, now: float) -> None:
+        for vehicle in self.fleet.vehicles:
+            vehicle.commanded = True
+        self._enter(Phase.GOTO, now)
+
+    def _idle_all(self, now: float, state: FleetState) -> np.ndarray:
+        n = self.fleet.n
+        accel = np.tile(setpoints.ground_idle_accel(self.g)[:, None], (1, n))
+        eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
+        return self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))
+
+    def _goto(self, now: float, elapsed: float, state: FleetState) -> _Out:
+        goal = self.fleet.initial_positions.T
+        on_ground = goal[2] < GROUND_HEIGHT_M
+        error = goal - state.p
+        a = GOTO_KP * error - GOTO_KD * state.v
+        norm = np.linalg.norm(a, axis=0)
+        a *= np.where(norm > GOTO_ACCEL_MAX, GOTO_ACCEL_MAX / np.where(norm > 0, norm, 1), 1.0)
+        a[:, on_ground] = setpoints.ground_idle_accel(self.g)[:, None]
+        active = self._commandable(state)
+        accel, sent = self._safe_send(now, a, state, active, None)
+        dist = np.linalg.norm(error, axis=0)
+        speed = np.linalg.norm(state.v, axis=0)
+        arrived = on_ground | (
+            (dist < self.config.goto_tolerance_m) & (speed < self.config.goto_speed_tolerance_mps)
+        )
+        flying = np.array([v is not None and v.commanded for v in self.fleet.slots])
+        if not flying.any():
+            self._fail(now, "goto: no vehicle left under GCS control")
+        elif np.all(arrived | ~flying):
+            self.formation_t0 = now
+            self._enter(Phase.FORMATION, now)
+        elif elapsed >= self.config.goto_timeout_s:
+            k = int(np.argmax(np.where(flying & ~arrived, dist, -1.0)))
+            vehicle = self.fleet.slots[k]
+            assert vehicle is not None
+            self._fail(
+                now,
+                f"goto: vehicle {vehicle.sysid} (slot {k}) still {dist[k]:.2f} m from its "
+                f"initial position after {elapsed:.0f} s",
+            )
+        return goal, accel, sent
+
+    def _fly_formation(self, now: float, t: float, state: FleetState) -> _Out:
+        active = self._commandable(state)
+        if not active.any():
+            self._fail(now, "formation: no vehicle left under GCS control")
+            return None, None, np.zeros(self.fleet.n, dtype=bool)
+        p = np.where(np.isfinite(state.p), state.p, 0.0)
+        v = np.where(np.isfinite(state.v), state.v, 0.0)
+        eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
+        cmd = self.formation.commands(t, p, v, eta, active)
+        if cmd.spanning_tree != self._tree:
+            self._tree = cmd.spanning_tree
+            self._say(
+                "graph of the active vehicles has a spanning tree again"
+                if cmd.spanning_tree
+                else "WARNING: graph of the active vehicles has no directed spanning tree"
+            )
+        accel, sent = self._safe_send(now, cmd.accel, state, active, cmd)
+        if t >= self.duration_s:
+            self._say(f"formation phase complete after {t:.1f} s")
+            self._land(now)
+        return cmd.desired_position, accel, sent
+
+    def _landing(self, now: float, elapsed: float) -> None:
+        landing = [v for v in self.fleet.vehicles if not v.released and v.armed]
+        if not landing:
+            self._enter(Phase.FAILED if self.failure else Phase.DONE, now)
+        elif elapsed >= self.config.land_timeout_s:
+            v = landing[0]
+            self.failure = (
+                f"land: vehicle {v.sysid} (slot {v.slot}) still armed after {elapsed:.0f} s "
+                f"({v.mode}, landed state {v.landed_state.name if v.landed_state else '?'})"
+            )
+            self._say(f"FAILED: {self.failure}")
+            self._enter(Phase.FAILED, now)
+
+    # ------------------------------------------------------------------ sending
+    def _commandable(self, state: FleetState) -> np.ndarray:
+        """Commanded vehicles with a fresh state: the ones in the graph this tick.
+
+        A stale vehicle gets no setpoints: flying it blind is worse than PX4's own offboard-loss
+        failsafe, which takes over after COM_OF_LOSS_T.
+        """
+        commanded = np.array([v is not None and v.commanded for v in self.fleet.slots])
+        return commanded & state.fresh
+
+    def _safe_send(
+        self,
+        now: float,
+        accel: np.ndarray,
+        state: FleetState,
+        active: np.ndarray,
+        cmd: Commands | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        p = np.where(np.isfinite(state.p), state.p, 0.0)
+        v = np.where(np.isfinite(state.v), state.v, 0.0)
+        safe = setpoints.make_safe(accel, p, v, active, self.g, self.limits)
+        close = bool((safe.too_close & active).any())
+        if close != self._close:
+            self._close = close
+            self._say(
+                f"SEPARATION ALARM: {safe.min_distance_m:.2f} m < "
+                f"{self.limits.min_separation_m:g} m"
+                + (" (holding)" if self.limits.hold_on_separation else "")
+                if close
+                else "separation restored"
+            )
+        for k in np.flatnonzero(safe.outside_fence & active):
+            self._say(f"GEOFENCE: slot {k} outside the box, pulling it back")
+        if cmd is not None:
+            use_law = ~safe.changed
+            attitude = np.where(use_law, cmd.attitude, np.nan)
+            thrust = np.where(use_law, cmd.thrust_n, np.nan)
+            psi = cmd.attitude[2]
+        else:
+            attitude, thrust = None, None
+            psi = np.where(np.isfinite(state.eta[2]), state.eta[2], 0.0)
+        inv_att, inv_thrust = setpoints.accel_to_attitude(safe.accel, psi, self.mass, self.g)
+        if attitude is not None and thrust is not None:
+            inv_att = np.where(np.isfinite(attitude), attitude, inv_att)
+            inv_thrust = np.where(np.isfinite(thrust), thrust, inv_thrust)
+        sent = self._send(now, safe.accel, v, inv_att, inv_thrust, active)
+        return safe.accel, sent
+
+    def _send(
+        self,
+        now: float,
+        accel: np.ndarray,
+        velocity: np.ndarray,
+        attitude: np.ndarray,
+        thrust: np.ndarray | None,
+        mask: np.ndarray,
+    ) -> np.ndarray:
+        """Encode and queue one setpoint per vehicle in ``mask``; returns who got one."""
+        if thrust is None:
+            attitude, thrust = setpoints.accel_to_attitude(accel, attitude[2], self.mass, self.g)
+        sent = np.zeros(self.fleet.n, dtype=bool)
+        ms = int(now * 1000) & 0xFFFFFFFF
+        for k, vehicle in enumerate(self.fleet.slots):
+            if vehicle is None or not mask[k]:
+                continue
+            hover = vehicle.hover_thrust or px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
+            vehicle.send(
+                setpoints.encode(
+                    self.config.command,
+                    vehicle.sysid,
+                    ms,
+                    accel[:, k],
+                    velocity[:, k],
+                    attitude[:, k],
+                    float(thrust[k]),
+                    self.mass,
+                    self.g,
+                    hover,
+                )
+            )
+            sent[k] = True
+        return sent
+
+
+def _refused(vehicle: Vehicle) -> bool:
+    """A final refusal (DENIED, UNSUPPORTED, FAILED) of mode change or arming."""
+    for command in (DO_SET_MODE, ARM_DISARM):
+        result = vehicle.ack(command)
+        if result is not None and result not in (
+            px4.AckResult.ACCEPTED,
+            px4.AckResult.TEMPORARILY_REJECTED,
+            px4.AckResult.IN_PROGRESS,
+        ):
+            return True
+    return False
+
+
+def _ack_detail(vehicle: Vehicle) -> str:
+    parts = []
+    for command, label in ((DO_SET_MODE, "DO_SET_MODE"), (ARM_DISARM, "ARM")):
+        result = vehicle.ack(command)
+        if result is not None:
+            parts.append(f"{label} {result.name}")
+    texts = [t for _, sev, t in vehicle.statustexts[-3:] if sev <= 4]
+    if texts:
+        parts.append(f"says {texts[-1]!r}")
+    return "".join(f", {p}" for p in parts) if parts else ""

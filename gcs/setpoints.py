@@ -1,0 +1,239 @@
+"""Formation commands -> safe PX4 offboard setpoints, one vehicle's own local NED frame each.
+
+The safety layer runs on the whole fleet in the shared ENU frame before anything is encoded:
+
+* **geofence box**: a vehicle outside the mission's box gets a PD pull back to the nearest point
+  inside it instead of the law's command;
+* **minimum separation**: two active vehicles closer than ``min_separation_m`` raise an alarm and,
+  with ``hold_on_separation``, both brake to a stop (a = -k_d v);
+* **tilt and thrust**: the thrust vector f = a + g e_z keeps its vertical part within
+  [min, max] thrust-to-weight and its horizontal part within f_z tan(max_tilt) (vertical first,
+  like PX4's MPC_THR_XY_MARG allocation).
+
+Encoding (PX4 1.17, FACTS.md):
+
+* ``acceleration``: SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED, type_mask 2111 (accel and
+  yaw only). PX4 flies it as pure feed-forward: thrust and tilt from the acceleration, no position
+  or velocity loop of its own, so the GCS law closes every loop.
+* ``velocity``: the same message with type_mask 2503 and v_sp = v + a / K_vel, K_vel PX4's
+  velocity-loop P gains (MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC): PX4's own PID then produces about the
+  law's acceleration.
+* ``attitude``: SET_ATTITUDE_TARGET with the desired attitude as an FRD-in-NED quaternion (via
+  :mod:`gcs.frames`) and thrust normalised with the vehicle's hover thrust,
+  ``T = U1 / (m g) * MPC_THR_HOVER`` (PX4 hovers at MPC_THR_HOVER, 0.496 +/- 0.009 measured).
+
+Accelerations and attitudes do not depend on where a local origin is, so the same values go to
+every vehicle's own local frame; only positions need :mod:`gcs.placement`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs import frames, px4
+
+CommandKind = Literal["attitude", "acceleration", "velocity"]
+COMMAND_KINDS: tuple[CommandKind, ...] = ("attitude", "acceleration", "velocity")
+
+# PD gains of the fence pull-back and of the separation brake (1/s^2, 1/s): critically damped
+# with a 1 s time constant, gentle enough for any multirotor.
+FENCE_KP = 1.0
+FENCE_KD = 2.0
+BRAKE_KD = 2.0
+# On the ground, before and after take-off: ask for half the weight, so PX4's land detector keeps
+# the vehicle landed (no take-off intent) while it accepts the stream.
+GROUND_IDLE_FRACTION = 0.5
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    """The mission's ``[limits]`` as the safety layer uses them."""
+
+    max_tilt_rad: float
+    min_thrust_to_weight: float
+    max_thrust_to_weight: float
+    fence_min: np.ndarray
+    fence_max: np.ndarray
+    min_separation_m: float
+    hold_on_separation: bool
+
+    @classmethod
+    def from_mission(cls, limits: object) -> SafetyLimits:
+        return cls(
+            max_tilt_rad=float(np.radians(limits.max_tilt_deg)),  # type: ignore[attr-defined]
+            min_thrust_to_weight=float(limits.min_thrust_to_weight),  # type: ignore[attr-defined]
+            max_thrust_to_weight=float(limits.max_thrust_to_weight),  # type: ignore[attr-defined]
+            fence_min=np.asarray(limits.geofence_min_m, dtype=float),  # type: ignore[attr-defined]
+            fence_max=np.asarray(limits.geofence_max_m, dtype=float),  # type: ignore[attr-defined]
+            min_separation_m=float(limits.min_separation_m),  # type: ignore[attr-defined]
+            hold_on_separation=bool(limits.hold_on_separation),  # type: ignore[attr-defined]
+        )
+
+
+class Safe(NamedTuple):
+    """The fleet's accelerations after the safety layer, and what it did, per vehicle."""
+
+    accel: np.ndarray  # (3, N) ENU, gravity excluded
+    changed: np.ndarray  # (N,) the law's command was replaced or clipped
+    outside_fence: np.ndarray  # (N,)
+    too_close: np.ndarray  # (N,)
+    min_distance_m: float
+
+
+def limit_thrust_vector(accel: np.ndarray, g: float, lim: SafetyLimits) -> np.ndarray:
+    """Clip accelerations (3, N) so thrust and tilt stay within the limits, vertical first."""
+    f = accel + np.array([[0.0], [0.0], [g]])
+    fz = np.clip(f[2], lim.min_thrust_to_weight * g, lim.max_thrust_to_weight * g)
+    h = np.hypot(f[0], f[1])
+    h_max = np.minimum(
+        fz * np.tan(lim.max_tilt_rad),
+        np.sqrt(np.maximum((lim.max_thrust_to_weight * g) ** 2 - fz**2, 0.0)),
+    )
+    scale = np.where(h > h_max, h_max / np.where(h > 0, h, 1.0), 1.0)
+    return np.stack([f[0] * scale, f[1] * scale, fz - g])
+
+
+def separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:
+    """(too_close (N,), smallest distance between active vehicles) for positions (3, N)."""
+    n = p.shape[1]
+    d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=0)
+    mask = np.outer(active, active) & ~np.eye(n, dtype=bool)
+    d = np.where(mask, d, np.inf)
+    close = np.any(d < min_sep, axis=1)
+    return close, float(d.min()) if n > 1 else float("inf")
+
+
+def make_safe(
+    accel: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    active: np.ndarray,
+    g: float,
+    lim: SafetyLimits,
+) -> Safe:
+    """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust."""
+    a = np.array(accel, dtype=float, copy=True)
+    inside = np.clip(p, lim.fence_min[:, None], lim.fence_max[:, None])
+    outside = np.any(np.abs(inside - p) > 0.0, axis=0) & active
+    a[:, outside] = FENCE_KP * (inside - p)[:, outside] - FENCE_KD * v[:, outside]
+    close, dmin = separation(p, active, lim.min_separation_m)
+    if lim.hold_on_separation:
+        hold = close & ~outside
+        a[:, hold] = -BRAKE_KD * v[:, hold]
+    limited = limit_thrust_vector(a, g, lim)
+    changed = (
+        outside | (close & lim.hold_on_separation) | np.any(np.abs(limited - accel) > 1e-9, axis=0)
+    )
+    return Safe(limited, changed, outside, close, dmin)
+
+
+def accel_to_attitude(
+    accel: np.ndarray, yaw: np.ndarray, mass: float, g: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Attitude (3, N) ENU/FLU ZYX and thrust U1 (N,) realising accelerations (3, N) at yaw psi.
+
+    Inverts the paper's Eq. 4 translational rows: with u = f / |f|, f = m (a + g e_z),
+    ``sin phi = u_x sin psi - u_y cos psi`` and ``tan theta = (u_x cos psi + u_y sin psi) / u_z``.
+    """
+    f = mass * (accel + np.array([[0.0], [0.0], [g]]))
+    u1 = np.linalg.norm(f, axis=0)
+    u = f / np.where(u1 > 0, u1, 1.0)
+    s, c = np.sin(yaw), np.cos(yaw)
+    phi = np.arcsin(np.clip(u[0] * s - u[1] * c, -1.0, 1.0))
+    theta = np.arctan2(u[0] * c + u[1] * s, u[2])
+    return np.stack([phi, theta, yaw]), u1
+
+
+def normalised_thrust(thrust_n: float, mass: float, g: float, hover: float) -> float:
+    """PX4's normalised collective thrust: T = U1 / (m g) * MPC_THR_HOVER, within [0, 1]."""
+    return float(np.clip(thrust_n / (mass * g) * hover, 0.0, 1.0))
+
+
+def yaw_ned(psi_enu: float) -> float:
+    """Yaw of a SET_POSITION_TARGET_LOCAL_NED (from north, clockwise) for an ENU yaw."""
+    return float(frames.euler_enu_ned(np.array([0.0, 0.0, psi_enu]))[2])
+
+
+def attitude_target(
+    sysid: int, time_boot_ms: int, attitude_enu: np.ndarray, thrust_norm: float
+) -> mavlink.MAVLink_set_attitude_target_message:
+    """SET_ATTITUDE_TARGET: FRD-in-NED quaternion of the ENU/FLU attitude, body rates ignored."""
+    q = frames.euler_to_quaternion(frames.euler_enu_ned(attitude_enu))
+    return mavlink.MAVLink_set_attitude_target_message(
+        time_boot_ms,
+        sysid,
+        px4.MAV_COMP_ID_AUTOPILOT1,
+        px4.ATTITUDE_TARGET_IGNORE_RATES,
+        [float(x) for x in q],
+        0.0,
+        0.0,
+        0.0,
+        thrust_norm,
+    )
+
+
+def local_ned_target(
+    sysid: int,
+    time_boot_ms: int,
+    type_mask: int,
+    psi_enu: float,
+    velocity_enu: np.ndarray | None = None,
+    accel_enu: np.ndarray | None = None,
+) -> mavlink.MAVLink_set_position_target_local_ned_message:
+    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED; ignored fields are sent as 0."""
+    vel = frames.enu_ned(velocity_enu) if velocity_enu is not None else np.zeros(3)
+    acc = frames.enu_ned(accel_enu) if accel_enu is not None else np.zeros(3)
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms,
+        sysid,
+        px4.MAV_COMP_ID_AUTOPILOT1,
+        px4.MAV_FRAME_LOCAL_NED,
+        type_mask,
+        0.0,
+        0.0,
+        0.0,
+        *(float(x) for x in vel),
+        *(float(x) for x in acc),
+        yaw_ned(psi_enu),
+        0.0,
+    )
+
+
+def velocity_gains() -> np.ndarray:
+    """PX4's velocity-loop P gains (ENU axes): acceleration per m/s of velocity error."""
+    xy = px4.PARAM_DEFAULTS["MPC_XY_VEL_P_ACC"][1]
+    z = px4.PARAM_DEFAULTS["MPC_Z_VEL_P_ACC"][1]
+    return np.array([xy, xy, z])
+
+
+def encode(
+    kind: CommandKind,
+    sysid: int,
+    time_boot_ms: int,
+    accel_enu: np.ndarray,
+    velocity_enu: np.ndarray,
+    attitude_enu: np.ndarray,
+    thrust_n: float,
+    mass: float,
+    g: float,
+    hover: float,
+) -> mavlink.MAVLink_message:
+    """One vehicle's setpoint message of the chosen kind (all inputs ENU, one vehicle)."""
+    psi = float(attitude_enu[2])
+    if kind == "attitude":
+        return attitude_target(
+            sysid, time_boot_ms, attitude_enu, normalised_thrust(thrust_n, mass, g, hover)
+        )
+    if kind == "velocity":
+        v_sp = velocity_enu + accel_enu / velocity_gains()
+        return local_ned_target(sysid, time_boot_ms, px4.TYPEMASK_VELOCITY_ONLY, psi, v_sp)
+    return local_ned_target(sysid, time_boot_ms, px4.TYPEMASK_ACCEL_ONLY, psi, accel_enu=accel_enu)
+
+
+def ground_idle_accel(g: float) -> np.ndarray:
+    """ENU acceleration asking for GROUND_IDLE_FRACTION of the weight (no take-off intent)."""
+    return np.array([0.0, 0.0, (GROUND_IDLE_FRACTION - 1.0) * g])
