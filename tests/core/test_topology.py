@@ -1,0 +1,63 @@
+"""Graph: Eq. 37 weights, range gating, Laplacian (Eq. 3), spanning tree, eigenvalues."""
+
+import numpy as np
+import pytest
+
+from gcs import topology
+from gcs.mission import load_mission
+
+ALL = np.ones(3, dtype=np.bool_)
+# 0 hears 1 and 2; 1 hears 2; vehicle 2 is the root
+LINKS = np.array([[0, 1, 1], [0, 0, 1], [0, 0, 0]], dtype=float)
+P = np.array([[0.0, 3.0, 0.0], [0.0, 0.0, 4.0], [0.0, 0.0, 0.0]])  # |01| = 3, |02| = 4, |12| = 5
+
+
+def test_constant_adjacency_is_gated_by_range():
+    a = topology.adjacency(P, LINKS, 4.5, topology.CONSTANT, 5.0, ALL)
+    # the 1-2 edge is 5 m long, beyond R = 4.5 m
+    assert a.tolist() == [[0, 1, 1], [0, 0, 0], [0, 0, 0]]
+
+
+def test_weighted_adjacency_is_eq_37():
+    a = topology.adjacency(P, LINKS, 6.0, topology.WEIGHTED, 5.0, ALL)
+    assert a[0, 1] == pytest.approx(np.exp(-5.0 * 3.0 / 6.0))
+    assert a[0, 2] == pytest.approx(np.exp(-5.0 * 4.0 / 6.0))
+    assert a[1, 2] == pytest.approx(np.exp(-5.0 * 5.0 / 6.0))
+    assert a[2].sum() == 0.0
+
+
+def test_inactive_vehicles_leave_the_graph():
+    a = topology.adjacency(P, LINKS, 10.0, topology.CONSTANT, 5.0, np.array([1, 0, 1], np.bool_))
+    assert a.tolist() == [[0, 0, 1], [0, 0, 0], [0, 0, 0]]
+
+
+def test_laplacian_rows_sum_to_zero_and_degree_is_eq_2():
+    a = topology.adjacency(P, LINKS, 6.0, topology.WEIGHTED, 5.0, ALL)
+    lap = topology.laplacian(a)
+    np.testing.assert_allclose(lap.sum(axis=1), 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.diag(lap), a.sum(axis=1))
+
+
+def test_spanning_tree_root_and_its_absence():
+    assert topology.spanning_tree_root(LINKS) == 2
+    two_roots = np.array([[0, 1, 1], [0, 0, 0], [0, 0, 0]], dtype=float)  # 1 and 2 both roots
+    assert not topology.has_spanning_tree(two_roots)
+    # a directed ring has every vehicle as a root
+    ring = np.roll(np.eye(5), 1, axis=1)
+    assert topology.has_spanning_tree(ring)
+
+
+@pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])
+def test_formation_graph_eigenvalues(name):
+    m = load_mission(f"missions/{name}.toml")
+    a = topology.adjacency(
+        np.ascontiguousarray(m.offsets().T),
+        m.links(),
+        m.graph.range_m,
+        topology.CONSTANT,
+        5.0,
+        np.ones(m.n, np.bool_),
+    )
+    ev = topology.laplacian_eigenvalues(a)
+    assert abs(ev[0]) < 1e-9  # one zero eigenvalue
+    assert np.all(ev[1:].real > 1e-9)  # the rest with positive real part
