@@ -94,7 +94,7 @@ def test_improved_law_respects_tilt_and_thrust_limits():
     v = RNG.normal(scale=10, size=(3, n))
     eta = np.zeros((3, n))
     z = np.zeros((3, n))
-    acc, u1, eta_d = law.position_law(p, v, eta, z, z, z, np.zeros((n, n)), prm)
+    _, u1, eta_d = law.position_law(p, v, eta, z, z, z, np.zeros((n, n)), prm)
     tilt = np.arccos(np.cos(eta_d[0]) * np.cos(eta_d[1]))
     assert np.all(tilt <= prm.tilt_max + 1e-9)
     assert np.all(u1 <= prm.thrust_max + 1e-9) and np.all(u1 >= prm.thrust_min - 1e-9)
