@@ -1,0 +1,135 @@
+"""Safety layer and setpoint encoding, checked against hand-worked values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs import frames, px4, setpoints
+from gcs.setpoints import SafetyLimits
+
+G = 9.81
+
+
+def limits(**kw: object) -> SafetyLimits:
+    base = dict(
+        max_tilt_rad=math.radians(35.0),
+        min_thrust_to_weight=0.1,
+        max_thrust_to_weight=2.0,
+        fence_min=np.array([-10.0, -10.0, -1.0]),
+        fence_max=np.array([10.0, 10.0, 20.0]),
+        min_separation_m=0.5,
+        hold_on_separation=False,
+    )
+    return SafetyLimits(**(base | kw))  # type: ignore[arg-type]
+
+
+def roundtrip(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
+    """Pack to real MAVLink 2 bytes and decode again."""
+    mav = mavlink.MAVLink(None, 255, 190)
+    return mav.decode(bytearray(msg.pack(mav)))
+
+
+def test_thrust_vector_limits() -> None:
+    lim = limits()
+    a = np.array([[0.0, 30.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 30.0, -30.0]])
+    out = setpoints.limit_thrust_vector(a, G, lim)
+    np.testing.assert_allclose(out[:, 0], 0.0)  # hover untouched
+    f = out + np.array([[0.0], [0.0], [G]])
+    tilt = np.degrees(np.arctan2(np.hypot(f[0], f[1]), f[2]))
+    assert tilt[1] == pytest.approx(35.0)  # a = (30, 0, 0): tilt clipped, vertical kept
+    assert f[2, 1] == pytest.approx(G)
+    assert np.linalg.norm(f[:, 2]) == pytest.approx(2.0 * G)  # climb: max thrust
+    assert f[2, 3] == pytest.approx(0.1 * G)  # dive: min thrust
+
+
+def test_accel_to_attitude_inverts_eq4() -> None:
+    a = np.array([[1.0, -2.0, 0.0], [0.5, 1.0, 0.0], [0.3, -1.0, 0.0]])
+    yaw = np.array([0.7854, -1.0, 0.0])
+    eta, u1 = setpoints.accel_to_attitude(a, yaw, 0.5, G)
+    phi, theta, psi = eta
+    # Eq. 4 forward: u = (c phi s theta c psi + s phi s psi, c phi s theta s psi - s phi c psi,
+    # c phi c theta) times U1 / m must give a + g e_z.
+    ux = np.cos(phi) * np.sin(theta) * np.cos(psi) + np.sin(phi) * np.sin(psi)
+    uy = np.cos(phi) * np.sin(theta) * np.sin(psi) - np.sin(phi) * np.cos(psi)
+    uz = np.cos(phi) * np.cos(theta)
+    np.testing.assert_allclose(
+        np.stack([ux, uy, uz]) * u1 / 0.5, a + np.array([[0.0], [0.0], [G]]), atol=1e-12
+    )
+    assert u1[2] == pytest.approx(0.5 * G)
+
+
+def test_attitude_target_quaternion_and_hover_thrust() -> None:
+    # Level, facing north: ENU yaw pi/2 is NED yaw 0, identity quaternion; U1 = m g -> hover.
+    thrust = setpoints.normalised_thrust(0.5 * G, 0.5, G, 0.496)
+    msg = roundtrip(setpoints.attitude_target(3, 1234, np.array([0.0, 0.0, math.pi / 2]), thrust))
+    assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.target_system == 3
+    np.testing.assert_allclose(msg.q, [1.0, 0.0, 0.0, 0.0], atol=1e-7)
+    assert msg.thrust == pytest.approx(0.496)
+    assert msg.type_mask == px4.ATTITUDE_TARGET_IGNORE_RATES
+    # Twice the weight saturates at 1 only beyond 1 / hover.
+    assert setpoints.normalised_thrust(2 * 0.5 * G, 0.5, G, 0.5) == pytest.approx(1.0)
+    assert setpoints.normalised_thrust(3 * 0.5 * G, 0.5, G, 0.5) == 1.0
+    # Roll right (FLU roll = FRD roll) survives the frame change.
+    msg = roundtrip(setpoints.attitude_target(1, 0, np.array([0.2, 0.1, math.pi / 2]), 0.5))
+    back = frames.quaternion_to_euler(np.array(msg.q))
+    np.testing.assert_allclose(back, [0.2, -0.1, 0.0], atol=1e-6)
+
+
+def test_acceleration_target_is_ned_accel_only() -> None:
+    msg = setpoints.encode(
+        "acceleration",
+        2,
+        10,
+        np.array([1.0, 2.0, 3.0]),
+        np.zeros(3),
+        np.array([0.0, 0.0, 0.0]),
+        0.0,
+        0.5,
+        G,
+        0.5,
+    )
+    msg = roundtrip(msg)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert msg.type_mask == 2111 and msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx((2.0, 1.0, -3.0))
+    assert msg.yaw == pytest.approx(math.pi / 2)  # ENU yaw 0 (east) is NED yaw 90 deg
+
+
+def test_velocity_target_adds_accel_over_px4_gain() -> None:
+    msg = setpoints.encode(
+        "velocity",
+        2,
+        10,
+        np.array([1.8, 0.0, 4.0]),
+        np.array([1.0, 0.0, 0.0]),
+        np.zeros(3),
+        0.0,
+        0.5,
+        G,
+        0.5,
+    )
+    msg = roundtrip(msg)
+    assert msg.type_mask == 2503
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.0, 2.0, -1.0))
+
+
+def test_geofence_pulls_back_and_separation_holds() -> None:
+    lim = limits(hold_on_separation=True)
+    p = np.array([[12.0, 0.0, 0.3], [0.0, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    v = np.array([[1.0, 0.0, 0.5], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    law = np.array([[3.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    safe = setpoints.make_safe(law, p, v, np.ones(3, dtype=bool), G, lim)
+    assert safe.outside_fence.tolist() == [True, False, False]
+    assert safe.accel[0, 0] < 0  # pulled back towards x = 10, not pushed on
+    assert safe.too_close.tolist() == [False, True, True]
+    assert safe.min_distance_m == pytest.approx(0.3)
+    np.testing.assert_allclose(safe.accel[:, 1], 0.0)  # at rest: hold means a = 0
+    assert safe.accel[0, 2] == pytest.approx(-setpoints.BRAKE_KD * 0.5)
+    assert safe.changed.all()
+    # Without the hold, only the alarm: the law's command passes.
+    safe = setpoints.make_safe(law, p, v, np.ones(3, dtype=bool), G, limits())
+    assert safe.too_close[1] and safe.accel[0, 1] == pytest.approx(1.0) and not safe.changed[1]
