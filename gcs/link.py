@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, cast
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -42,6 +42,11 @@ GCS_COMPONENT_ID = 190
 # MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
 SCHEMES = ("udpin", "udpout")
+
+
+def signing_timestamp() -> int:
+    """Now as a MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC)."""
+    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
 
 
 class LinkError(ValueError):
@@ -120,7 +125,7 @@ class PeerCodec:
         if signing_key is not None:
             self.mav.signing.secret_key = signing_key
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+            self.mav.signing.timestamp = signing_timestamp()
 
     def encode(self, msg: Message) -> bytes:
         """Pack ``msg`` as MAVLink 2 from this GCS, signed if a key is set."""
@@ -190,8 +195,7 @@ class Link(asyncio.DatagramProtocol):
         return self
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.DatagramTransport)
-        self.transport = transport
+        self.transport = cast(asyncio.DatagramTransport, transport)
 
     def _codec(self, addr: Addr) -> PeerCodec:
         codec = self.peers.get(addr)

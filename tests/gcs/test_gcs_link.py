@@ -1,0 +1,168 @@
+"""The datagram edge over real UDP on 127.0.0.1: codec, tlog tap, malformed input, signing."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import socket
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs import px4
+from gcs.link import Link, LinkError, Tlog, load_signing_key, parse_url, signing_timestamp
+from gcs.vehicle import Vehicle
+
+KEY = bytes(range(32))
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Inbox:
+    """Collects what a link decodes; await a condition instead of sleeping."""
+
+    def __init__(self) -> None:
+        self.messages: list[tuple[mavlink.MAVLink_message, tuple[str, int]]] = []
+        self.event = asyncio.Event()
+
+    def __call__(self, link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        self.messages.append((msg, addr))
+        self.event.set()
+
+    async def wait_for(self, count: int) -> None:
+        async with asyncio.timeout(5):
+            while len(self.messages) < count:
+                self.event.clear()
+                await self.event.wait()
+
+
+def heartbeat() -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_heartbeat_message(2, 12, 0x1D, px4.Px4Mode.AUTO_LOITER, 3, 3)
+
+
+def raw_packet(msg: mavlink.MAVLink_message, sysid: int = 1, key: bytes | None = None) -> bytes:
+    mav = mavlink.MAVLink(None, sysid, 1)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = signing_timestamp()
+    return bytes(msg.pack(mav))
+
+
+def test_parse_url_and_key_file(tmp_path: Path) -> None:
+    assert parse_url("udpin://127.0.0.1:14540").url == "udpin://127.0.0.1:14540"
+    for bad in ("tcp:/x", "udp://127.0.0.1:1", "udpin://127.0.0.1", "udpin://:5", "udpin://h:0"):
+        with pytest.raises(LinkError, match="connection"):
+            parse_url(bad)
+    (tmp_path / "raw").write_bytes(KEY)
+    (tmp_path / "hex").write_text(KEY.hex() + "\n")
+    (tmp_path / "pass").write_text("correct horse\n")
+    assert load_signing_key(tmp_path / "raw") == KEY == load_signing_key(tmp_path / "hex")
+    assert len(load_signing_key(tmp_path / "pass")) == 32
+    with pytest.raises(LinkError, match="cannot read"):
+        load_signing_key(tmp_path / "missing")
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_udpin_udpout_roundtrip_and_tlog(tmp_path: Path) -> None:
+    port = free_port()
+    gcs_in, px4_in = Inbox(), Inbox()
+    tlog = Tlog(tmp_path / "t.tlog")
+    gcs = await Link(parse_url(f"udpin://127.0.0.1:{port}"), gcs_in, tlog=tlog).open()
+    vehicle = await Link(
+        parse_url(f"udpout://127.0.0.1:{port}"), px4_in, system_id=1, component_id=1
+    ).open()
+    try:
+        assert gcs.send(heartbeat()) is False  # udpin: nobody heard yet, nowhere to send
+        for _ in range(3):
+            vehicle.send(heartbeat())
+        await gcs_in.wait_for(3)
+        msg, _ = gcs_in.messages[0]
+        assert msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1
+        assert gcs.send(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        await px4_in.wait_for(1)
+        cmd = px4_in.messages[0][0]
+        assert cmd.command == 400 and cmd.get_srcSystem() == 255 and cmd.get_srcComponent() == 190
+    finally:
+        gcs.close()
+        vehicle.close()
+        tlog.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    kinds = []
+    while (m := log.recv_match()) is not None:
+        kinds.append((m.get_srcSystem(), m.get_type()))
+    assert kinds == [(1, "HEARTBEAT")] * 3 + [(255, "COMMAND_LONG")]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_malformed_datagrams_are_counted_and_dropped(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    port = free_port()
+    inbox = Inbox()
+    gcs = await Link(parse_url(f"udpin://127.0.0.1:{port}"), inbox).open()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    good = raw_packet(heartbeat())
+    corrupt = bytearray(good)
+    corrupt[-1] ^= 0xFF  # CRC
+    try:
+        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+            for data in (b"hello, not mavlink", bytes(corrupt), good[:7], good):
+                sock.sendto(data, ("127.0.0.1", port))
+            await inbox.wait_for(1)
+        assert gcs.malformed == 3 and len(inbox.messages) == 1
+        peer = f"127.0.0.1:{sock.getsockname()[1]}"
+        warnings = [r.getMessage() for r in caplog.records]
+        assert len(warnings) == 3 and all(peer in w for w in warnings)
+        assert any("CRC" in w for w in warnings)
+    finally:
+        sock.close()
+        gcs.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_signing_rejects_unsigned_injection() -> None:
+    """Signed GCS vs an unsigned injector: the injected packets never reach the vehicle state."""
+    port = free_port()
+    vehicle = Vehicle(1, 0)
+    inbox = Inbox()
+
+    def feed(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        vehicle.handle(msg, 0.0)
+        inbox(link, msg, addr)
+
+    gcs = await Link(parse_url(f"udpin://127.0.0.1:{port}"), feed, signing_key=KEY).open()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    try:
+        # The injector claims vehicle 1 is armed in POSCTL and acknowledges an arm command.
+        fake = mavlink.MAVLink_heartbeat_message(2, 12, 0xD1, px4.Px4Mode.POSCTL, 5, 3)
+        peer.sendto(raw_packet(fake), ("127.0.0.1", port))
+        peer.sendto(
+            raw_packet(mavlink.MAVLink_command_ack_message(400, 0, 0, 0, 255, 190)),
+            ("127.0.0.1", port),
+        )
+        wrong_key = raw_packet(fake, key=bytes(32))
+        peer.sendto(wrong_key, ("127.0.0.1", port))
+        # The real, signed vehicle says AUTO.LOITER, disarmed.
+        peer.sendto(raw_packet(heartbeat(), key=KEY), ("127.0.0.1", port))
+        await inbox.wait_for(1)
+        assert len(inbox.messages) == 1 and gcs.malformed == 3
+        assert vehicle.mode == "AUTO.LOITER" and not vehicle.armed and vehicle.ack(400) is None
+        # And the GCS signs what it sends.
+        assert gcs.send(heartbeat())
+        data = await asyncio.wait_for(asyncio.get_running_loop().sock_recv(peer, 512), 5)
+        assert data[0] == 0xFD and data[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    finally:
+        peer.close()
+        gcs.close()
