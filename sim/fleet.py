@@ -1,0 +1,221 @@
+"""N emulated PX4 vehicles on one clock: autopilots, vectorised control and physics, faces.
+
+Sans-I/O: :meth:`Fleet.receive` takes a decoded message for vehicle ``i``, :meth:`Fleet.tick`
+advances everything by one control period and returns the datagrams to send, each tagged with
+its vehicle. One tick is
+
+1. each autopilot's commander / navigator step (:mod:`sim.autopilot`) on its estimate;
+2. PX4's position control for all vehicles at once (:mod:`sim.control`), thrust vector to
+   roll / pitch through the paper's Eqs. 20-21 (``gcs.law.thrust_to_attitude``), or the
+   offboard attitude with thrust normalised by MPC_THR_HOVER (0.5 holds altitude);
+3. ``control_dt / physics_dt`` RK4 steps of Eq. 4 with the attitude law inside (:mod:`sim.plant`);
+4. the new estimates (:mod:`sim.telemetry`) and every stream message due (:mod:`sim.mavface`).
+
+Vehicle i is placed at its mission position on the ground; its home (lat, lon, alt) is the
+geodetic position of that point from the fleet reference (PX4's default SITL home unless given),
+and it reports LOCAL_POSITION_NED from its own origin there, like separate PX4 instances.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from gcs import frames, px4
+from gcs.law import thrust_to_attitude
+from sim.attitude import bandwidth_attitude_gains
+from sim.autopilot import Autopilot, DemandKind, Kinematics, Text
+from sim.control import gains_from_params, position_control
+from sim.dynamics import Airframe, initial_state
+from sim.faults import Faults
+from sim.mavface import MavFace
+from sim.params import Params
+from sim.plant import advance
+from sim.reference import new_reference
+from sim.telemetry import Telemetry, estimate
+
+GUST_TIME_CONSTANT_S = 2.0  # first-order (Ornstein-Uhlenbeck) gust correlation time
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """Emulator parameters (defaults documented in docs/emulator.md)."""
+
+    reference: tuple[float, float, float] = px4.DEFAULT_HOME
+    seed: int = 0
+    noise_m: float = 0.0  # sensor noise: sigma of reported position (m) and velocity (m/s)
+    wind_mps2: float = 0.0  # gusts: sigma of the external acceleration (m/s^2)
+    physics_dt: float = 0.001
+    control_dt: float = 0.01  # PX4's position control runs at ~100 Hz too
+    attitude_omega: float = 20.0  # attitude law bandwidth (rad/s), PX4-like
+    attitude_zeta: float = 1.0
+    reference_omega: float = 25.0  # desired-angle reference filter (rad/s)
+    reference_zeta: float = 1.0
+    airframe: Airframe = field(default_factory=Airframe)
+
+
+class Fleet:
+    """All emulated vehicles; ``sysids[i]`` is vehicle i's MAVLink system id."""
+
+    def __init__(
+        self,
+        positions_enu: np.ndarray,
+        sysids: list[int],
+        options: FleetOptions,
+        unix_boot_s: float,
+    ) -> None:
+        n = positions_enu.shape[0]
+        self.n = n
+        self.sysids = sysids
+        self.options = options
+        self.t = 0.0
+        self.origins = np.array(positions_enu, dtype=float).reshape(n, 3)
+        self.origins[:, 2] = 0.0  # everyone boots on the ground
+        # Facing north (NED yaw 0) like a fresh SITL boot: psi_ENU = pi / 2.
+        attitudes = np.zeros((n, 3))
+        attitudes[:, 2] = math.pi / 2
+        self.x = initial_state(self.origins, attitudes)
+        self.ref = new_reference(self.x[6:9].copy())
+        self.eta_cmd = self.x[6:9].copy()
+        self.u1 = np.zeros(n)
+        self.vel_int = np.zeros((3, n))
+        self.contact = np.ones(n, dtype=bool)
+        self._vel_prev = np.zeros((3, n))
+        self._accel = np.zeros((3, n))
+        self._gust = np.zeros((3, n))
+        self._rng = np.random.default_rng(options.seed)
+        self.att_gains = bandwidth_attitude_gains(options.attitude_omega, options.attitude_zeta)
+        lat, lon, alt = frames.ned_to_geodetic(frames.enu_ned(self.origins), options.reference)
+        self.params = [Params(s) for s in sysids]
+        self.autopilots = [Autopilot(s, p) for s, p in zip(sysids, self.params, strict=True)]
+        self.faces = [
+            MavFace(s, i, ap, p, (float(lat[i]), float(lon[i]), float(alt[i])), unix_boot_s)
+            for i, (s, ap, p) in enumerate(zip(sysids, self.autopilots, self.params, strict=True))
+        ]
+        self.faults = Faults(sysids, options.seed)
+        self.tel = self._estimate(self._accel)
+
+    # ------------------------------------------------------------------ input
+    def receive(self, i: int, msg: Any) -> list[tuple[int, bytes]]:
+        """A decoded message from a ground station for vehicle ``i``; returns the replies."""
+        held = self.faults.pass_through(self.t, self.sysids[i], "up", (i, msg))
+        if held is None:
+            return []
+        return self._outgoing(i, self.faces[i].handle(self.t, msg))
+
+    def _outgoing(self, i: int, packets: list[bytes]) -> list[tuple[int, bytes]]:
+        if self.sysids[i] not in self.faults.faulty:
+            return [(i, p) for p in packets]
+        out = []
+        for p in packets:
+            kept = self.faults.pass_through(self.t, self.sysids[i], "down", (i, p))
+            if kept is not None:
+                out.append(kept)
+        return out
+
+    # ------------------------------------------------------------------ the clock
+    def tick(self) -> list[tuple[int, bytes]]:
+        """Advance all vehicles by one control period; returns the datagrams to send."""
+        opts = self.options
+        out: list[tuple[int, bytes]] = []
+        for item in self.faults.due(self.t):
+            i, payload = item
+            if isinstance(payload, bytes):
+                out.append(item)
+            else:
+                out += self._outgoing(i, self.faces[i].handle(self.t, payload))
+        tel = self.tel
+        for i, ap in enumerate(self.autopilots):
+            kin = Kinematics(tel.pos[i], tel.vel[i], float(tel.euler[i, 2]), bool(tel.ground[i]))
+            texts: list[Text] = ap.update(self.t, kin)
+            if texts:
+                out += self._outgoing(i, self.faces[i].statustexts(texts))
+        self._control(tel)
+        steps = round(opts.control_dt / opts.physics_dt)
+        self.x, self.ref, self.contact = advance(
+            self.x,
+            self.ref,
+            self.eta_cmd,
+            self.u1,
+            opts.airframe,
+            self.att_gains,
+            opts.reference_omega,
+            opts.reference_zeta,
+            opts.physics_dt,
+            steps,
+            self._wind(),
+        )
+        self.t = round(self.t + opts.control_dt, 9)
+        self._accel = (self.x[3:6] - self._vel_prev) / opts.control_dt
+        self._vel_prev = self.x[3:6].copy()
+        self.tel = self._estimate(self._accel)
+        for i, face in enumerate(self.faces):
+            out += self._outgoing(i, face.poll(self.t, self.tel))
+        return out
+
+    def _estimate(self, accel_enu: np.ndarray) -> Telemetry:
+        force = accel_enu.copy()
+        force[2] += self.options.airframe.g
+        noise = (self._rng, self.options.noise_m) if self.options.noise_m > 0 else None
+        return estimate(self.x, self.origins, self.options.reference, force, self.contact, noise)
+
+    def _wind(self) -> np.ndarray:
+        sigma = self.options.wind_mps2
+        if sigma <= 0:
+            return self._gust
+        a = self.options.control_dt / GUST_TIME_CONSTANT_S
+        self._gust = self._gust * (1 - a) + sigma * math.sqrt(2 * a) * self._rng.normal(
+            size=self._gust.shape
+        )
+        return self._gust
+
+    def _control(self, tel: Telemetry) -> None:
+        """Demands -> commanded ENU Euler angles and thrust U1 for every vehicle."""
+        af = self.options.airframe
+        demands = [ap.demand() for ap in self.autopilots]
+        kind = np.array([d.kind for d in demands])
+        hover = np.array([p["MPC_THR_HOVER"] for p in self.params])
+        gains = gains_from_params(self.params[0])
+        traj = kind == DemandKind.TRAJECTORY
+        yaw_ned = np.array([d.yaw for d in demands])
+        thr, vel_int = position_control(
+            tel.pos.T,
+            tel.vel.T,
+            frames.enu_ned(self._accel.T).T,
+            np.stack([d.pos for d in demands], axis=1),
+            np.stack([d.vel for d in demands], axis=1),
+            np.stack([d.acc for d in demands], axis=1),
+            self.vel_int,
+            self.options.control_dt,
+            gains,
+        )
+        self.vel_int = np.where(traj, vel_int, 0.0)
+        # Thrust vector (NED, normalised) -> specific force ENU -> roll / pitch at the yaw.
+        force = frames.enu_ned(thr.T).T * (af.g / hover)
+        euler_yaw = frames.euler_enu_ned(np.stack([np.zeros(self.n), np.zeros(self.n), yaw_ned], 1))
+        psi = euler_yaw[:, 2]
+        phi, theta = thrust_to_attitude(force, psi)
+        eta = np.stack([phi, theta, psi])
+        u1 = af.m * np.linalg.norm(force, axis=0)
+        thrust_norm = np.linalg.norm(thr, axis=0)
+        # Offboard attitude: quaternion FRD-in-NED -> ENU Euler, thrust / hover = weight.
+        att = kind == DemandKind.ATTITUDE
+        if att.any():
+            q = np.stack([d.q for d in demands])
+            eta_att = frames.euler_enu_ned(frames.quaternion_to_euler(q)).T
+            thrust_sp = np.array([d.thrust for d in demands])
+            eta = np.where(att, eta_att, eta)
+            u1 = np.where(att, thrust_sp / hover * af.m * af.g, u1)
+            thrust_norm = np.where(att, thrust_sp, thrust_norm)
+        idle = kind == DemandKind.IDLE
+        level = np.stack([np.zeros(self.n), np.zeros(self.n), self.x[8]])
+        self.eta_cmd = np.where(idle, level, eta)
+        self.u1 = np.where(idle, 0.0, u1)
+        thrust_norm = np.where(idle, 0.0, thrust_norm)
+        q_target = frames.euler_to_quaternion(frames.euler_enu_ned(self.eta_cmd.T))
+        for i, face in enumerate(self.faces):
+            face.target_q = q_target[i]
+            face.target_thrust = float(thrust_norm[i])

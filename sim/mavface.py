@@ -1,0 +1,607 @@
+"""The MAVLink face of one emulated PX4 vehicle, sans-I/O: decoded messages in, packed bytes out.
+
+It mirrors what PX4 SITL 1.17 does on its API link (FACTS.md, docs/px4-conformance.md):
+
+* streams at PX4's default rates (``gcs.px4.DEFAULT_STREAM_RATES_HZ``), changed by
+  SET_MESSAGE_INTERVAL (-1 off, 0 default), reported by GET_MESSAGE_INTERVAL, one-shot by
+  REQUEST_MESSAGE (the message goes out before its ACK, as PX4's);
+* COMMAND_LONG / COMMAND_INT answered with PX4's COMMAND_ACK results; unknown ids UNSUPPORTED,
+  REQUEST_MESSAGE of a message PX4 cannot send DENIED; a wrong target_system gets no reply;
+* parameters (read by name or index, list, set) with PX4's bytewise integer encoding; unknown
+  names get no reply; an empty mission on MISSION_REQUEST_LIST;
+* HEARTBEAT per state exactly as PX4's (:meth:`sim.autopilot.Autopilot.heartbeat`), STATUSTEXT
+  split into 50-character chunks, PING at 1 Hz and answers to pings, TIMESYNC at 10 Hz and
+  answers to timesync requests.
+
+Time ``t`` is the vehicle's time since boot in seconds, passed in by the caller.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from typing import ClassVar
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from gcs import px4
+from gcs.px4 import AckResult
+from sim.autopilot import FORCE_DISARM_MAGIC, Autopilot, Demand, DemandKind, Text
+from sim.params import Params
+from sim.telemetry import Telemetry
+
+# Messages PX4 acknowledges in REQUEST_MESSAGE / SET_MESSAGE_INTERVAL although pymavlink's
+# bundled common dialect cannot encode them (COMPONENT_INFORMATION, COMPONENT_METADATA,
+# CURRENT_MODE): ACCEPTED like PX4, nothing sent.
+KNOWN_UNENCODABLE = {395, 397, 436}
+CUSTOM_VERSION = list(b"fgcs-emu")  # AUTOPILOT_VERSION custom version bytes: this emulator
+BATTERY_CELL_MV = 4050  # a 4S pack at rest, as PX4 SITL's simulated battery (16.2 V)
+
+
+class _Outbox:
+    """File-like sink for pymavlink's ``send``: collects one packet per datagram."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.packets.append(bytes(data))
+
+
+class MavFace:
+    """PX4's MAVLink behaviour for one vehicle (system ``sysid``, component 1)."""
+
+    def __init__(
+        self,
+        sysid: int,
+        index: int,
+        autopilot: Autopilot,
+        params: Params,
+        home: tuple[float, float, float],
+        unix_boot_s: float,
+    ) -> None:
+        self.sysid = sysid
+        self.index = index  # row of this vehicle in the fleet's telemetry arrays
+        self.autopilot = autopilot
+        self.params = params
+        self.home = home
+        self.unix_boot_s = unix_boot_s
+        self._out = _Outbox()
+        self._mav = mav.MAVLink(self._out, srcSystem=sysid, srcComponent=px4.MAV_COMP_ID_AUTOPILOT1)
+        self._builders: dict[int, Callable[[float], mav.MAVLink_message]] = {
+            mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
+            mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
+            mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
+            mav.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
+            mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
+            mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position_ned,
+            mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position_int,
+            mav.MAVLINK_MSG_ID_ODOMETRY: self._odometry,
+            mav.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
+            mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._gps_global_origin,
+            mav.MAVLINK_MSG_ID_BATTERY_STATUS: self._battery_status,
+            mav.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._attitude_target,
+            mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._position_target_local_ned,
+            mav.MAVLINK_MSG_ID_TIMESYNC: self._timesync,
+            mav.MAVLINK_MSG_ID_PING: self._ping,
+            mav.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu,
+            mav.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
+            mav.MAVLINK_MSG_ID_VFR_HUD: self._vfr_hud,
+            mav.MAVLINK_MSG_ID_ALTITUDE: self._altitude,
+            mav.MAVLINK_MSG_ID_SYSTEM_TIME: self._system_time,
+            mav.MAVLINK_MSG_ID_MISSION_CURRENT: self._mission_current,
+            mav.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self._estimator_status,
+            mav.MAVLINK_MSG_ID_VIBRATION: self._vibration,
+            mav.MAVLINK_MSG_ID_SCALED_PRESSURE: self._scaled_pressure,
+            mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._servo_output_raw,
+            mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
+            mav.MAVLINK_MSG_ID_FLIGHT_INFORMATION: self._flight_information,
+        }
+        self._default_interval = {
+            getattr(mav, f"MAVLINK_MSG_ID_{name}"): 1.0 / hz
+            for name, hz in px4.DEFAULT_STREAM_RATES_HZ.items()
+            if getattr(mav, f"MAVLINK_MSG_ID_{name}", None) in self._builders
+        }
+        self._interval: dict[int, float] = dict(self._default_interval)
+        self._due: dict[int, float] = dict.fromkeys(self._interval, 0.0)
+        self._next_due = 0.0
+        self._tel: Telemetry | None = None
+        self._text_id = 0
+        self._ping_seq = 0
+        # The fleet writes the controller's attitude / thrust setpoint here each control tick.
+        self.target_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self.target_thrust = 0.0
+
+    # ------------------------------------------------------------------ output plumbing
+    def _send(self, msg: mav.MAVLink_message) -> None:
+        self._mav.send(msg)
+
+    def _flush(self) -> list[bytes]:
+        out, self._out.packets = self._out.packets, []
+        return out
+
+    def statustexts(self, texts: list[Text]) -> list[bytes]:
+        """STATUSTEXTs as PX4 sends them: chunks of 50 characters sharing an id."""
+        for severity, text in texts:
+            n = px4.STATUSTEXT_CHUNK
+            chunks = [text[i : i + n] for i in range(0, len(text), n)]
+            text_id, self._text_id = self._text_id, (self._text_id + 1) & 0xFFFF
+            for seq, chunk in enumerate(chunks):
+                self._send(mav.MAVLink_statustext_message(severity, chunk.encode(), text_id, seq))
+        return self._flush()
+
+    # ------------------------------------------------------------------ streams
+    def poll(self, t: float, tel: Telemetry) -> list[bytes]:
+        """Every stream message due at ``t`` (intervals in emulator time)."""
+        self._tel = tel
+        if t < self._next_due:
+            return []
+        for msgid, due in self._due.items():
+            if due <= t:
+                interval = self._interval[msgid]
+                # Keep the phase: the next message is one interval after the previous slot.
+                self._due[msgid] = due + interval if t - due < interval else t + interval
+                self._send(self._builders[msgid](t))
+        self._next_due = min(self._due.values(), default=math.inf)
+        return self._flush()
+
+    def _set_interval(self, t: float, msgid: int, interval_us: float) -> AckResult:
+        """SET_MESSAGE_INTERVAL: -1 stops, 0 restores PX4's default, else the period in µs."""
+        if msgid in KNOWN_UNENCODABLE:
+            return AckResult.ACCEPTED
+        if msgid not in self._builders:
+            return AckResult.DENIED
+        if interval_us < 0 or (interval_us == 0 and msgid not in self._default_interval):
+            self._interval.pop(msgid, None)
+            self._due.pop(msgid, None)
+        else:
+            period = self._default_interval[msgid] if interval_us == 0 else interval_us * 1e-6
+            self._interval[msgid] = period
+            self._due[msgid] = t
+        self._next_due = min(self._due.values(), default=math.inf)
+        return AckResult.ACCEPTED
+
+    # ------------------------------------------------------------------ input
+    def handle(self, t: float, msg: mav.MAVLink_message) -> list[bytes]:
+        """React to one message from a ground station; returns the packets to send back."""
+        kind = msg.get_type()
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.sysid):
+            return []  # PX4 ignores what is addressed to another system
+        handler = self._handlers.get(kind)
+        if handler is not None:
+            handler(self, t, msg)
+        return self._flush()
+
+    def _command(self, t: float, msg: mav.MAVLink_message, params: tuple[float, ...]) -> None:
+        if msg.target_component not in (0, px4.MAV_COMP_ID_AUTOPILOT1):
+            return
+        result, texts = self._run_command(t, int(msg.command), params)
+        ack = mav.MAVLink_command_ack_message(
+            msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        self._send(ack)
+        self.statustexts(texts)  # into the same outbox, after the ACK as PX4 mostly orders them
+
+    def _run_command(
+        self, t: float, command: int, p: tuple[float, ...]
+    ) -> tuple[AckResult, list[Text]]:
+        ap = self.autopilot
+        if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            return ap.arm(t, p[0] == 1.0, int(p[1]) == FORCE_DISARM_MAGIC)
+        if command == mav.MAV_CMD_DO_SET_MODE:
+            return ap.set_mode(t, int(p[1]), int(p[2]))
+        if command == mav.MAV_CMD_NAV_TAKEOFF:
+            return ap.takeoff(t, p[6])
+        if command == mav.MAV_CMD_NAV_LAND:
+            return ap.land(t)
+        if command == mav.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(t, int(p[0])), []
+        if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request_message(t, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION), []
+        if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(t, int(p[0]), p[1]), []
+        if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msgid = int(p[0])
+            period = self._interval.get(msgid)
+            interval_us = -1 if period is None else round(period * 1e6)
+            if msgid not in self._builders:
+                interval_us = 0
+            self._send(mav.MAVLink_message_interval_message(msgid, interval_us))
+            return AckResult.ACCEPTED, []
+        return AckResult.UNSUPPORTED, []
+
+    def _request_message(self, t: float, msgid: int) -> AckResult:
+        if msgid in KNOWN_UNENCODABLE:
+            return AckResult.ACCEPTED
+        builder = self._builders.get(msgid)
+        if builder is None:
+            return AckResult.DENIED
+        self._send(builder(t))
+        return AckResult.ACCEPTED
+
+    def _on_command_long(self, t: float, msg: mav.MAVLink_message) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(t, msg, p)
+
+    def _on_command_int(self, t: float, msg: mav.MAVLink_message) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x * 1e-7, msg.y * 1e-7, msg.z)
+        self._command(t, msg, p)
+
+    def _on_set_position_target(self, t: float, msg: mav.MAVLink_message) -> None:
+        texts = self.autopilot.position_target(
+            t,
+            msg.coordinate_frame,
+            msg.type_mask,
+            np.array([msg.x, msg.y, msg.z]),
+            np.array([msg.vx, msg.vy, msg.vz]),
+            np.array([msg.afx, msg.afy, msg.afz]),
+            msg.yaw,
+            msg.yaw_rate,
+        )
+        self.statustexts(texts)
+
+    def _on_set_attitude_target(self, t: float, msg: mav.MAVLink_message) -> None:
+        self.autopilot.attitude_target(
+            t, msg.type_mask, np.array(msg.q, dtype=float), msg.thrust, msg.body_yaw_rate
+        )
+
+    def _param_value(self, name: str) -> None:
+        ptype = self.params.param_type(name)
+        wire = px4.param_to_wire(self.params[name], ptype)
+        self._send(
+            mav.MAVLink_param_value_message(
+                name.encode(), wire, ptype, len(self.params.names), self.params.index(name)
+            )
+        )
+
+    def _on_param_request_read(self, t: float, msg: mav.MAVLink_message) -> None:
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.params.names):
+                self._param_value(self.params.names[msg.param_index])
+        elif name in self.params:
+            self._param_value(name)
+
+    def _on_param_request_list(self, t: float, msg: mav.MAVLink_message) -> None:
+        for name in self.params.names:
+            self._param_value(name)
+
+    def _on_param_set(self, t: float, msg: mav.MAVLink_message) -> None:
+        name = msg.param_id.rstrip("\x00")
+        if name not in self.params:
+            return
+        ptype = self.params.param_type(name)
+        self.params.set(name, px4.param_from_wire(msg.param_value, ptype))
+        self._param_value(name)
+
+    def _on_mission_request_list(self, t: float, msg: mav.MAVLink_message) -> None:
+        self._send(
+            mav.MAVLink_mission_count_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, msg.mission_type
+            )
+        )
+
+    def _on_mission_clear_all(self, t: float, msg: mav.MAVLink_message) -> None:
+        self._send(
+            mav.MAVLink_mission_ack_message(
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                mav.MAV_MISSION_ACCEPTED,
+                msg.mission_type,
+            )
+        )
+
+    def _on_ping(self, t: float, msg: mav.MAVLink_message) -> None:
+        if msg.target_system == 0:  # a request; target == us is an answer to our own ping
+            self._send(
+                mav.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+
+    def _on_timesync(self, t: float, msg: mav.MAVLink_message) -> None:
+        if msg.tc1 == 0:
+            self._send(mav.MAVLink_timesync_message(int(t * 1e9), msg.ts1))
+
+    _handlers: ClassVar[dict[str, Callable[[MavFace, float, mav.MAVLink_message], None]]] = {
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_set_position_target,
+        "SET_ATTITUDE_TARGET": _on_set_attitude_target,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_SET": _on_param_set,
+        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        "MISSION_CLEAR_ALL": _on_mission_clear_all,
+        "PING": _on_ping,
+        "TIMESYNC": _on_timesync,
+    }
+
+    # ------------------------------------------------------------------ message builders
+    @property
+    def tel(self) -> Telemetry:
+        assert self._tel is not None, "poll() supplies telemetry before anything is sent"
+        return self._tel
+
+    def _heartbeat(self, t: float) -> mav.MAVLink_message:
+        base, custom, status = self.autopilot.heartbeat(t)
+        return mav.MAVLink_heartbeat_message(
+            px4.MAV_TYPE_QUADROTOR, px4.MAV_AUTOPILOT_PX4, base, custom, status, 3
+        )
+
+    def _sys_status(self, t: float) -> mav.MAVLink_message:
+        health = px4.SYS_STATUS_SENSORS_HEALTH
+        if not self.autopilot.armable(t) and not self.autopilot.armed:
+            health &= ~px4.SYS_STATUS_PREARM_CHECK
+        return mav.MAVLink_sys_status_message(
+            px4.SYS_STATUS_SENSORS_PRESENT,
+            px4.SYS_STATUS_SENSORS_ENABLED,
+            health,
+            60,
+            4 * BATTERY_CELL_MV,
+            -1,
+            100,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            1,
+        )
+
+    def _extended_sys_state(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_extended_sys_state_message(0, int(self.autopilot.landed))
+
+    def _attitude(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        e, r = tel.euler[i], tel.rates[i]
+        return mav.MAVLink_attitude_message(int(t * 1e3), e[0], e[1], e[2], r[0], r[1], r[2])
+
+    def _attitude_quaternion(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        q, r = tel.q[i], tel.rates[i]
+        return mav.MAVLink_attitude_quaternion_message(
+            int(t * 1e3), q[0], q[1], q[2], q[3], r[0], r[1], r[2], [0.0] * 4
+        )
+
+    def _local_position_ned(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        p, v = tel.pos[i], tel.vel[i]
+        return mav.MAVLink_local_position_ned_message(
+            int(t * 1e3), p[0], p[1], p[2], v[0], v[1], v[2]
+        )
+
+    def _global_position_int(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        v = tel.vel[i]
+        hdg = math.degrees(tel.euler[i][2]) % 360.0
+        return mav.MAVLink_global_position_int_message(
+            int(t * 1e3),
+            round(tel.lat[i] * 1e7),
+            round(tel.lon[i] * 1e7),
+            round(tel.alt[i] * 1e3),
+            round((tel.alt[i] - self.home[2]) * 1e3),
+            round(v[0] * 100),
+            round(v[1] * 100),
+            round(v[2] * 100),
+            round(hdg * 100) % 36000,
+        )
+
+    def _odometry(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        p, v, q, r = tel.pos[i], tel.vel[i], tel.q[i], tel.rates[i]
+        # PX4 sends the velocity in the body frame (child_frame_id BODY_FRD).
+        cy, sy = math.cos(tel.euler[i][2]), math.sin(tel.euler[i][2])
+        vb = (cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2])
+        nan21 = [math.nan] + [0.0] * 20
+        return mav.MAVLink_odometry_message(
+            int(t * 1e6),
+            mav.MAV_FRAME_LOCAL_NED,
+            mav.MAV_FRAME_BODY_FRD,
+            p[0],
+            p[1],
+            p[2],
+            list(q),
+            vb[0],
+            vb[1],
+            vb[2],
+            r[0],
+            r[1],
+            r[2],
+            nan21,
+            nan21,
+            0,
+            mav.MAV_ESTIMATOR_TYPE_VIO,
+            100,
+        )
+
+    def _home_position(self, t: float) -> mav.MAVLink_message:
+        lat, lon, alt = self.home
+        return mav.MAVLink_home_position_message(
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt * 1e3),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(t * 1e6),
+        )
+
+    def _gps_global_origin(self, t: float) -> mav.MAVLink_message:
+        lat, lon, alt = self.home
+        return mav.MAVLink_gps_global_origin_message(
+            round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), int(t * 1e6)
+        )
+
+    def _battery_status(self, t: float) -> mav.MAVLink_message:
+        cells = [BATTERY_CELL_MV] * 4 + [65535] * 6
+        return mav.MAVLink_battery_status_message(
+            0,
+            mav.MAV_BATTERY_FUNCTION_ALL,
+            mav.MAV_BATTERY_TYPE_LIPO,
+            32767,
+            cells,
+            -1,
+            -1,
+            -1,
+            100,
+            0,
+            mav.MAV_BATTERY_CHARGE_STATE_OK,
+            [0, 0, 0, 0],
+            0,
+            0,
+        )
+
+    def _attitude_target(self, t: float) -> mav.MAVLink_message:
+        d: Demand = self.autopilot.demand()
+        q, thrust = self.target_q, self.target_thrust
+        if d.kind == DemandKind.ATTITUDE:
+            q, thrust = d.q, d.thrust  # PX4 echoes the offboard attitude and thrust
+        return mav.MAVLink_attitude_target_message(
+            int(t * 1e3), 0, [float(v) for v in q], 0.0, 0.0, 0.0, float(thrust)
+        )
+
+    def _position_target_local_ned(self, t: float) -> mav.MAVLink_message:
+        mask, p, v, a, yaw = self.autopilot.position_target_echo()
+        return mav.MAVLink_position_target_local_ned_message(
+            int(t * 1e3),
+            mav.MAV_FRAME_LOCAL_NED,
+            mask,
+            p[0],
+            p[1],
+            p[2],
+            v[0],
+            v[1],
+            v[2],
+            a[0],
+            a[1],
+            a[2],
+            yaw,
+            0.0,
+        )
+
+    def _timesync(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_timesync_message(0, int(t * 1e9))
+
+    def _ping(self, t: float) -> mav.MAVLink_message:
+        self._ping_seq += 1
+        return mav.MAVLink_ping_message(int(t * 1e6), self._ping_seq - 1, 0, 0)
+
+    def _highres_imu(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        a, r = tel.acc[i], tel.rates[i]
+        return mav.MAVLink_highres_imu_message(
+            int(t * 1e6),
+            a[0],
+            a[1],
+            a[2],
+            r[0],
+            r[1],
+            r[2],
+            0.2,
+            0.0,
+            0.4,
+            1013.25,
+            0.0,
+            float(tel.alt[i]),
+            25.0,
+            0x1FFF,
+            0,
+        )
+
+    def _gps_raw_int(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        v = tel.vel[i]
+        speed = math.hypot(v[0], v[1])
+        cog = math.degrees(math.atan2(v[1], v[0])) % 360.0
+        return mav.MAVLink_gps_raw_int_message(
+            int(t * 1e6),
+            mav.GPS_FIX_TYPE_3D_FIX,
+            round(tel.lat[i] * 1e7),
+            round(tel.lon[i] * 1e7),
+            round(tel.alt[i] * 1e3),
+            70,
+            100,
+            round(speed * 100),
+            round(cog * 100),
+            10,
+            round(tel.alt[i] * 1e3),
+            500,
+            800,
+            200,
+            0,
+            0,
+        )
+
+    def _vfr_hud(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        v = tel.vel[i]
+        hdg = round(math.degrees(tel.euler[i][2])) % 360
+        return mav.MAVLink_vfr_hud_message(
+            0.0, math.hypot(v[0], v[1]), hdg, round(self.target_thrust * 100), tel.alt[i], -v[2]
+        )
+
+    def _altitude(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        amsl = float(tel.alt[i])
+        rel = amsl - self.home[2]
+        return mav.MAVLink_altitude_message(
+            int(t * 1e6), amsl, amsl, -float(tel.pos[i][2]), rel, math.nan, rel
+        )
+
+    def _system_time(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_system_time_message(int((self.unix_boot_s + t) * 1e6), int(t * 1e3))
+
+    def _mission_current(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_mission_current_message(0, 0, mav.MISSION_STATE_NO_MISSION, 0)
+
+    def _estimator_status(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_estimator_status_message(
+            int(t * 1e6), 0x3FF, 0.05, 0.05, 0.05, 0.05, 0.0, 0.0, 0.5, 0.8
+        )
+
+    def _vibration(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_vibration_message(int(t * 1e6), 0.01, 0.01, 0.01, 0, 0, 0)
+
+    def _scaled_pressure(self, t: float) -> mav.MAVLink_message:
+        i, tel = self.index, self.tel
+        # ISA barometric pressure at the reported altitude (hPa).
+        press = 1013.25 * (1.0 - 2.25577e-5 * float(tel.alt[i])) ** 5.25588
+        return mav.MAVLink_scaled_pressure_message(int(t * 1e3), press, 0.0, 2500, 0)
+
+    def _servo_output_raw(self, t: float) -> mav.MAVLink_message:
+        pwm = 1000 + round(1000 * self.target_thrust) if self.autopilot.armed else 900
+        return mav.MAVLink_servo_output_raw_message(
+            int(t * 1e6) & 0xFFFFFFFF, 0, pwm, pwm, pwm, pwm, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+
+    def _autopilot_version(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_autopilot_version_message(
+            px4.AUTOPILOT_CAPABILITIES,
+            px4.FLIGHT_SW_VERSION,
+            px4.FLIGHT_SW_VERSION,
+            0,
+            1,
+            CUSTOM_VERSION,
+            CUSTOM_VERSION,
+            [0] * 8,
+            0,
+            0,
+            0x46474353_0000_0000 + self.sysid,
+            [0] * 18,
+        )
+
+    def _flight_information(self, t: float) -> mav.MAVLink_message:
+        return mav.MAVLink_flight_information_message(int(t * 1e3), 0, 0, 0, 0)

@@ -1,0 +1,59 @@
+"""The emulated airframes between two control ticks: inner loop + Eq. 4, for all vehicles.
+
+Each 1 ms step runs the desired-angle reference filter (:mod:`sim.reference`), the paper's
+attitude law (Eqs. 24-36, :mod:`sim.attitude`) as the autopilot's inner loop, and one RK4 step of
+Eq. 4 (:mod:`sim.dynamics`), then ground contact: vehicles rest on z = 0 (ENU), where the
+velocity is zeroed while the thrust cannot lift the weight. Compiled as one kernel so the
+per-step cost is a few microseconds whatever the fleet size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs.jit import jit
+from sim.attitude import AttitudeGains, attitude_inputs
+from sim.dynamics import Airframe, rk4_step
+from sim.reference import filter_update
+
+
+@jit
+def advance(
+    x: np.ndarray,
+    ref: np.ndarray,
+    eta_cmd: np.ndarray,
+    u1: np.ndarray,
+    af: Airframe,
+    gains: AttitudeGains,
+    ref_omega: float,
+    ref_zeta: float,
+    dt: float,
+    steps: int,
+    accel_ext: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``steps`` steps of ``dt``: returns the state (12, N), the reference (3, 3, N) and which
+    vehicles rest on the ground (N,) after the last step. ``eta_cmd`` (3, N) are the commanded
+    ENU Euler angles and ``u1`` (N,) the thrust (N), both held over the interval."""
+    n = x.shape[1]
+    omega_r = np.zeros(n)
+    u = np.empty((4, n))
+    contact = np.zeros(n, dtype=np.bool_)
+    for _ in range(steps):
+        ref = filter_update(ref, eta_cmd, dt, ref_omega, ref_zeta)
+        u[0] = u1
+        u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, gains, omega_r)
+        x = rk4_step(x, u, af, dt, omega_r, accel_ext)
+        for i in range(n):
+            contact[i] = False
+            if x[2, i] <= 0.0:
+                x[2, i] = 0.0
+                if x[5, i] < 0.0:
+                    x[5, i] = 0.0
+                lift = u1[i] * np.cos(x[6, i]) * np.cos(x[7, i]) / af.m + accel_ext[2, i] - af.g
+                if lift <= 0.0:
+                    # Resting on its legs: friction holds it, no sinking into the ground.
+                    x[3, i] = 0.0
+                    x[4, i] = 0.0
+                    x[5, i] = 0.0
+                    contact[i] = True
+    return x, ref, contact

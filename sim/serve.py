@@ -1,0 +1,258 @@
+"""``python -m sim serve``: N emulated PX4 vehicles over MAVLink/UDP (docs/emulator.md).
+
+The one clock: emulator time advances in control ticks (10 ms) of the fleet, paced against the
+event loop's monotonic clock times ``--speed`` (``max`` runs as fast as the CPU allows, yielding
+to the sockets between batches). Incoming datagrams are handled on arrival, at the current
+emulator time. SIGINT / SIGTERM stop it cleanly; user mistakes give one line, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gcs import px4
+from gcs.mission import MissionError, load_mission
+from sim.fleet import Fleet, FleetOptions
+from sim.links import Links
+
+BATCH_TICKS = 10  # at most this many ticks between two looks at the sockets when behind
+
+
+def _speed(text: str) -> float:
+    if text == "max":
+        return math.inf
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number or 'max': {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    return host, int(port)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``serve`` subcommand's options."""
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--mission", type=Path, metavar="FILE", help="vehicles and their positions")
+    who.add_argument("--vehicles", type=int, metavar="N", help="N vehicles 5 m apart on a line")
+    p.add_argument(
+        "--speed",
+        type=_speed,
+        default=1.0,
+        metavar="F",
+        help="emulator seconds per wall second, or 'max' (default 1)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of noise, wind and faults")
+    p.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument(
+        "--remote-host",
+        default="127.0.0.1",
+        help="where vehicles send until someone talks to them (default 127.0.0.1)",
+    )
+    p.add_argument(
+        "--local-port",
+        type=int,
+        default=px4.API_LOCAL_PORT_BASE,
+        metavar="PORT",
+        help="vehicle i binds PORT+i (default 14580, PX4's)",
+    )
+    p.add_argument(
+        "--remote-port",
+        type=int,
+        default=px4.API_REMOTE_PORT_BASE,
+        metavar="PORT",
+        help="vehicle i sends to PORT+i (default 14540, PX4's)",
+    )
+    p.add_argument(
+        "--remote-port-max",
+        type=int,
+        default=px4.API_REMOTE_PORT_MAX,
+        metavar="PORT",
+        help="cap of the remote port (default 14549 like PX4)",
+    )
+    p.add_argument(
+        "--shared-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="all vehicles on one UDP port, told apart by system id",
+    )
+    p.add_argument(
+        "--shared-remote",
+        type=_address,
+        default=None,
+        metavar="HOST:PORT",
+        help="shared mode: where to send until someone talks (default remote-host:14550)",
+    )
+    p.add_argument(
+        "--home",
+        type=float,
+        nargs=3,
+        default=list(px4.DEFAULT_HOME),
+        metavar=("LAT", "LON", "ALT"),
+        help="fleet reference (PX4's default home)",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="sensor noise on position (m) and velocity (m/s); default off",
+    )
+    p.add_argument(
+        "--wind",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="gust acceleration sigma (m/s^2); default off",
+    )
+    p.add_argument(
+        "--fault-script",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="JSON list of timed link faults (docs/emulator.md)",
+    )
+    p.add_argument(
+        "--control-port",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="UDP port on --bind taking JSON fault commands at run time",
+    )
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="stop after S emulator seconds"
+    )
+
+
+def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int]]:
+    if args.mission is not None:
+        mission = load_mission(args.mission)
+        return mission.initial_positions, list(mission.sysids)
+    if args.vehicles < 1:
+        raise ValueError("--vehicles must be at least 1")
+    n = args.vehicles
+    positions = np.zeros((n, 3))
+    positions[:, 0] = 5.0 * np.arange(n)  # 5 m apart eastwards
+    return positions, [px4.system_id(i) for i in range(n)]
+
+
+class _Control(asyncio.DatagramProtocol):
+    """The fault control socket: one JSON object per datagram, answered with ok / error."""
+
+    def __init__(self, fleet: Fleet) -> None:
+        self.fleet = fleet
+        self.transport: asyncio.DatagramTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        try:
+            change = json.loads(data)
+            if not isinstance(change, dict):
+                raise ValueError("expected a JSON object")
+            self.fleet.faults.apply(change)
+            reply = {"ok": True, "t": self.fleet.t}
+        except ValueError as exc:
+            reply = {"error": str(exc)}
+        assert self.transport is not None
+        self.transport.sendto(json.dumps(reply).encode(), addr)
+
+
+async def _serve(args: argparse.Namespace, fleet: Fleet) -> int:
+    loop = asyncio.get_running_loop()
+    links = Links(fleet.sysids, lambda i, msg: links.send(fleet.receive(i, msg)))
+    if args.shared_port is not None:
+        remote = args.shared_remote or (args.remote_host, 14550)
+        await links.open_shared(args.bind, args.shared_port, remote)
+    else:
+        await links.open_per_vehicle(
+            args.bind, args.local_port, args.remote_host, args.remote_port, args.remote_port_max
+        )
+    control = None
+    if args.control_port is not None:
+        try:
+            control, _ = await loop.create_datagram_endpoint(
+                lambda: _Control(fleet), local_addr=(args.bind, args.control_port)
+            )
+        except OSError as exc:
+            raise OSError(
+                exc.errno, f"cannot bind {args.bind}:{args.control_port}: {exc.strerror}"
+            ) from exc
+    stop = asyncio.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    ports = links.local_ports()
+    print(
+        f"sim serve: {fleet.n} vehicles, sysids {fleet.sysids[0]}..{fleet.sysids[-1]}, "
+        f"ports {ports[0]}..{ports[-1]}, speed {args.speed}",
+        flush=True,
+    )
+    dt = fleet.options.control_dt
+    start = loop.time()
+    try:
+        while not stop.is_set():
+            if args.duration is not None and fleet.t >= args.duration:
+                break
+            target = (loop.time() - start) * args.speed
+            ticks = 0
+            while fleet.t + dt <= target + 1e-9 and ticks < BATCH_TICKS:
+                links.send(fleet.tick())
+                ticks += 1
+            if ticks < BATCH_TICKS and math.isfinite(args.speed):
+                wait = (fleet.t + dt - (loop.time() - start) * args.speed) / args.speed
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=max(wait, 0.0))
+            else:
+                await asyncio.sleep(0)  # behind (or flat out): let the sockets in
+    finally:
+        wall = loop.time() - start
+        links.close()
+        if control is not None:
+            control.close()
+        s = links.stats
+        print(
+            f"sim serve: stopped at t={fleet.t:.2f} s after {wall:.2f} s wall; rx {s['rx']} "
+            f"tx {s['tx']} malformed {s['malformed']} dropped-by-faults {fleet.faults.dropped}",
+            flush=True,
+        )
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the emulator; returns the process exit code."""
+    try:
+        positions, sysids = _positions(args)
+        options = FleetOptions(
+            reference=tuple(args.home),
+            seed=args.seed,  # type: ignore[arg-type]
+            noise_m=args.noise,
+            wind_mps2=args.wind,
+        )
+        fleet = Fleet(positions, sysids, options, unix_boot_s=time.time())
+        if args.fault_script is not None:
+            fleet.faults.load_script(args.fault_script.read_text(encoding="utf-8"))
+        return asyncio.run(_serve(args, fleet))
+    except (MissionError, ValueError, OSError) as exc:
+        print(f"sim serve: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
