@@ -117,3 +117,21 @@ def ned_to_geodetic(
         lon0,
     )
     return np.degrees(lat), np.degrees(lon), ref[2] - n[..., 2]
+
+
+def euler_rates_to_body_rates(euler: ArrayLike, rates: ArrayLike) -> FloatArray:
+    """ZYX Euler-angle rates -> body angular rates (p, q, r) in the same frame pair, (..., 3):
+    p = phi' - psi' sin(theta), q = theta' cos(phi) + psi' sin(phi) cos(theta),
+    r = -theta' sin(phi) + psi' cos(phi) cos(theta)."""
+    e = np.asarray(euler, dtype=float)
+    d = np.asarray(rates, dtype=float)
+    sphi, cphi = np.sin(e[..., 0]), np.cos(e[..., 0])
+    sth, cth = np.sin(e[..., 1]), np.cos(e[..., 1])
+    return np.stack(
+        [
+            d[..., 0] - d[..., 2] * sth,
+            d[..., 1] * cphi + d[..., 2] * sphi * cth,
+            -d[..., 1] * sphi + d[..., 2] * cphi * cth,
+        ],
+        axis=-1,
+    )

@@ -201,6 +201,32 @@ PARAM_DEFAULTS: dict[str, tuple[int, float]] = {
     "MPC_LAND_SPEED": (MAV_PARAM_TYPE_REAL32, 0.7),
     "MIS_TAKEOFF_ALT": (MAV_PARAM_TYPE_REAL32, 2.5),
     "MAV_SYS_ID": (MAV_PARAM_TYPE_INT32, 1),
+    # Read by the GCSs of the offboard_loss / offboard_attitude captures; PX4 SITL defaults.
+    "COM_FAIL_ACT_T": (MAV_PARAM_TYPE_REAL32, 5.0),
+    "NAV_RCL_ACT": (MAV_PARAM_TYPE_INT32, 2),
+    "COM_RC_IN_MODE": (MAV_PARAM_TYPE_INT32, 1),
+    "NAV_DLL_ACT": (MAV_PARAM_TYPE_INT32, 0),
+    "COM_RCL_EXCEPT": (MAV_PARAM_TYPE_INT32, 0),
+    "MPC_USE_HTE": (MAV_PARAM_TYPE_INT32, 1),
+    # Commander: auto-disarm when armed on the ground without taking off (s).
+    "COM_DISARM_PRFLT": (MAV_PARAM_TYPE_REAL32, 10.0),
+    # Multicopter position control (mc_pos_control_params.c defaults, PX4 1.17).
+    "MPC_XY_P": (MAV_PARAM_TYPE_REAL32, 0.95),
+    "MPC_Z_P": (MAV_PARAM_TYPE_REAL32, 1.0),
+    "MPC_XY_VEL_P_ACC": (MAV_PARAM_TYPE_REAL32, 1.8),
+    "MPC_XY_VEL_I_ACC": (MAV_PARAM_TYPE_REAL32, 0.4),
+    "MPC_XY_VEL_D_ACC": (MAV_PARAM_TYPE_REAL32, 0.2),
+    "MPC_Z_VEL_P_ACC": (MAV_PARAM_TYPE_REAL32, 4.0),
+    "MPC_Z_VEL_I_ACC": (MAV_PARAM_TYPE_REAL32, 2.0),
+    "MPC_Z_VEL_D_ACC": (MAV_PARAM_TYPE_REAL32, 0.0),
+    "MPC_XY_VEL_MAX": (MAV_PARAM_TYPE_REAL32, 12.0),
+    "MPC_Z_VEL_MAX_UP": (MAV_PARAM_TYPE_REAL32, 3.0),
+    "MPC_Z_VEL_MAX_DN": (MAV_PARAM_TYPE_REAL32, 1.5),
+    "MPC_THR_XY_MARG": (MAV_PARAM_TYPE_REAL32, 0.3),
+    "MPC_TKO_SPEED": (MAV_PARAM_TYPE_REAL32, 1.5),
+    "MPC_LAND_CRWL": (MAV_PARAM_TYPE_REAL32, 0.3),
+    "MPC_LAND_ALT3": (MAV_PARAM_TYPE_REAL32, 1.0),
+    "MPC_SPOOLUP_TIME": (MAV_PARAM_TYPE_REAL32, 1.0),
 }
 
 
@@ -226,6 +252,61 @@ LANDING_DETECT_S = (10.0, 14.0)
 AUTO_DISARM_AFTER_LANDING_S = 2.0
 BOOT_UNTIL_READY_S = 4.5
 TAKEOFF_DETECT_AFTER_ARM_S = 2.0
+# Land detector (MulticopterLandDetector): ground contact held this long = "Landing detected".
+LAND_DETECT_HOLD_S = 1.0
+# Default home of PX4 SITL (PX4_HOME_LAT/LON/ALT), the fleet's geodetic reference.
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+
+# --- AUTOPILOT_VERSION: PX4 1.17 sends flight_sw_version 0x01110000 (1.17.0 dev) and
+# capabilities 0xE8FF (commands capture). An emulator keeps the capabilities and the PX4 version
+# it behaves like, and names itself in the custom version bytes.
+AUTOPILOT_CAPABILITIES = 0xE8FF
+FLIGHT_SW_VERSION = 0x01110000
+
+# SYS_STATUS sensor words of PX4 SITL (telemetry_idle capture); PREARM_CHECK is in the health
+# word only once the vehicle is ready.
+SYS_STATUS_SENSORS_PRESENT = 33570863
+SYS_STATUS_SENSORS_ENABLED = 33636399
+SYS_STATUS_SENSORS_HEALTH = 320915519
+
+
+class Severity(IntEnum):
+    """STATUSTEXT.severity (MAV_SEVERITY)."""
+
+    CRITICAL = 2
+    WARNING = 4
+    INFO = 6
+
+
+# STATUSTEXTs PX4 sends on the API link; those duplicating an EVENT end in a tab.
+TEXT_ARMING_DENIED = "Arming denied: Resolve system health failures first\t"
+TEXT_ARMED = "Armed by external command\t"
+TEXT_DISARMED = "Disarmed by external command\t"
+TEXT_DISARMED_LANDING = "Disarmed by landing\t"
+TEXT_DISARMED_PREFLIGHT = "Disarmed by auto preflight disarming\t"
+TEXT_TAKEOFF_DETECTED = "Takeoff detected\t"
+TEXT_LANDING_DETECTED = "Landing detected\t"
+TEXT_LANDING = "Landing at current position\t"
+TEXT_FAILSAFE = "Failsafe activated\t"
+TEXT_DISARM_DENIED = "Disarming denied: not landed\t"
+STATUSTEXT_CHUNK = 50  # PX4 splits longer texts into 50-char STATUSTEXT chunks (chunk_seq)
+
+
+def takeoff_altitude_text(alt_m: float) -> str:
+    """What PX4 says on NAV_TAKEOFF without an altitude."""
+    return f"Using default takeoff altitude: {alt_m:.1f} m\t"
+
+
+def offboard_frame_unsupported_text(frame: int) -> str:
+    """PX4's mavlink_receiver rejection of a SET_POSITION_TARGET_LOCAL_NED frame."""
+    return f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} unsupported\t"
+
+
+TEXT_OFFBOARD_FORCE = "SET_POSITION_TARGET_LOCAL_NED force not supported\t"
+TEXT_OFFBOARD_INVALID = "SET_POSITION_TARGET_LOCAL_NED invalid\t"
+# SET_POSITION_TARGET_LOCAL_NED frames PX4 accepts (mavlink_receiver.cpp); others are rejected.
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_NED = 8
 
 # SET_POSITION_TARGET_LOCAL_NED.type_mask bits (POSITION_TARGET_TYPEMASK).
 TYPEMASK_X_IGNORE = 1
