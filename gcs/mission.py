@@ -91,11 +91,21 @@ class Control(_Strict):
 class Limits(_Strict):
     """Safety limits: the improved law enforces tilt and thrust; the GCS enforces all of them."""
 
-    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = Field(35.0, description="(deg)")
-    min_thrust_to_weight: Annotated[float, Field(ge=0)] = Field(0.1, description="(-)")
-    max_thrust_to_weight: PositiveFloat = Field(2.0, description="(-)")
-    geofence_min_m: Vec3 = Field([-200.0, -200.0, -1.0], description="box corner, ENU (m)")
-    geofence_max_m: Vec3 = Field([200.0, 200.0, 100.0], description="box corner, ENU (m)")
+    max_tilt_deg: Annotated[float, Field(gt=0, lt=90)] = Field(
+        35.0, description="largest tilt from level the law commands (deg)"
+    )
+    min_thrust_to_weight: Annotated[float, Field(ge=0)] = Field(
+        0.1, description="lowest commanded thrust as a multiple of the weight m g (-)"
+    )
+    max_thrust_to_weight: PositiveFloat = Field(
+        2.0, description="highest commanded thrust as a multiple of the weight m g (-)"
+    )
+    geofence_min_m: Vec3 = Field(
+        [-200.0, -200.0, -1.0], description="lower corner of the geofence box, ENU (m)"
+    )
+    geofence_max_m: Vec3 = Field(
+        [200.0, 200.0, 100.0], description="upper corner of the geofence box, ENU (m)"
+    )
     min_separation_m: Annotated[float, Field(ge=0)] = Field(
         0.5, description="alarm below this distance between two vehicles (m)"
     )
@@ -106,10 +116,18 @@ class Limits(_Strict):
     @model_validator(mode="after")
     def _ranges(self) -> Limits:
         if self.min_thrust_to_weight >= self.max_thrust_to_weight:
-            raise ValueError("min_thrust_to_weight must be below max_thrust_to_weight")
+            raise _KeyError(
+                "limits.max_thrust_to_weight",
+                f"expected a value above limits.min_thrust_to_weight "
+                f"({self.min_thrust_to_weight}), got {self.max_thrust_to_weight}",
+            )
         for k in range(3):
             if self.geofence_min_m[k] >= self.geofence_max_m[k]:
-                raise ValueError(f"geofence_min_m[{k}] must be below geofence_max_m[{k}]")
+                raise _KeyError(
+                    f"limits.geofence_min_m[{k}]",
+                    f"expected a value below limits.geofence_max_m[{k}] "
+                    f"({self.geofence_max_m[k]}), got {self.geofence_min_m[k]}",
+                )
         return self
 
 
@@ -145,13 +163,15 @@ class Initial(_Strict):
 class HelixTarget(_Strict):
     """x = cx + r sin(w t + phase), y = cy + r cos(w t + phase), z = z0 + climb t."""
 
-    type: Literal["helix"]
-    center_m: Annotated[list[float], Field(min_length=2, max_length=2)] = Field([0.0, 0.0])
-    radius_m: Annotated[float, Field(ge=0)] = Field(20.0)
-    angular_rate_radps: float = Field(0.1)
-    phase_rad: float = Field(0.0)
-    z0_m: float = Field(4.0)
-    climb_mps: float = Field(0.2)
+    type: Literal["helix"] = Field(description="selects this trajectory")
+    center_m: Annotated[list[float], Field(min_length=2, max_length=2)] = Field(
+        [0.0, 0.0], description="cx, cy: centre of the circle seen from above (m)"
+    )
+    radius_m: Annotated[float, Field(ge=0)] = Field(20.0, description="r (m)")
+    angular_rate_radps: float = Field(0.1, description="w (rad/s)")
+    phase_rad: float = Field(0.0, description="phase at t = 0 (rad)")
+    z0_m: float = Field(4.0, description="height at t = 0 (m)")
+    climb_mps: float = Field(0.2, description="climb rate (m/s)")
 
     def pack(self) -> np.ndarray:
         cx, cy = self.center_m
@@ -171,9 +191,9 @@ class HelixTarget(_Strict):
 class LineTarget(_Strict):
     """p = start + velocity t."""
 
-    type: Literal["line"]
-    start_m: Vec3
-    velocity_mps: Vec3
+    type: Literal["line"] = Field(description="selects this trajectory")
+    start_m: Vec3 = Field(description="position at t = 0, ENU (m)")
+    velocity_mps: Vec3 = Field(description="constant velocity, ENU (m/s)")
 
     def pack(self) -> np.ndarray:
         return np.array([*self.start_m, *self.velocity_mps])
@@ -182,8 +202,8 @@ class LineTarget(_Strict):
 class HoverTarget(_Strict):
     """p = position."""
 
-    type: Literal["hover"]
-    position_m: Vec3
+    type: Literal["hover"] = Field(description="selects this trajectory")
+    position_m: Vec3 = Field(description="the fixed point, ENU (m)")
 
     def pack(self) -> np.ndarray:
         return np.array([*self.position_m, 0.0, 0.0, 0.0])
@@ -354,29 +374,59 @@ class _KeyError(ValueError):
         self.message = message
 
 
+_TARGET_TAGS = ("helix", "line", "hover")
+
+
 def _key_path(loc: tuple[Any, ...]) -> str:
     out = ""
-    for part in loc:
+    for k, part in enumerate(loc):
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("helix", "line", "hover"):
+        elif k > 0 and loc[k - 1] == "target" and part in _TARGET_TAGS:
             continue  # the discriminated union's tag is not a key the user wrote
         else:
             out += ("." if out else "") + str(part)
     return out or "(top level)"
 
 
+def _shown(value: Any) -> str:
+    """A value as the user wrote it in TOML (true, not True)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
 def _describe(error: Any) -> str:
     kind = error["type"]
+    ctx = error.get("ctx") or {}
+    got = error.get("input")
+    shown = "" if isinstance(got, dict | list) else f", got {_shown(got)}"
+    tags = ", ".join(repr(t) for t in _TARGET_TAGS)
     if kind == "extra_forbidden":
         return "unknown key (see docs/missions.md for the keys this section takes)"
     if kind == "missing":
         return "missing required key"
     if kind == "finite_number":
-        return f"expected a finite number, got {error.get('input')!r}"
-    got = error.get("input")
-    shown = "" if isinstance(got, dict | list) else f", got {got!r}"
-    return f"{error['msg'][0].lower()}{error['msg'][1:]}{shown}"
+        return f"expected a finite number, got {_shown(got)}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return f"expected a table of keys{shown}"
+    if kind == "too_short":
+        if ctx.get("min_length") == 1:
+            return "expected at least one entry, got none"
+        return f"expected at least {ctx.get('min_length')} items, got {ctx.get('actual_length')}"
+    if kind == "too_long":
+        return f"expected at most {ctx.get('max_length')} items, got {ctx.get('actual_length')}"
+    if kind == "union_tag_invalid":
+        return f"expected one of {tags}, got {_shown(ctx.get('tag'))}"
+    if kind == "union_tag_not_found":
+        return f"missing required key (one of {tags})"
+    msg = str(error["msg"])
+    if msg.startswith("Input should be "):
+        rest = msg[len("Input should be ") :]
+        msg = "expected " + ("a value " if rest.startswith(("greater", "less")) else "") + rest
+    else:
+        msg = msg[0].lower() + msg[1:]
+    return f"{msg}{shown}"
 
 
 def parse_mission(data: dict[str, Any], source: str) -> Mission:
@@ -390,6 +440,8 @@ def parse_mission(data: dict[str, Any], source: str) -> Mission:
             inner = ctx.get("error")
             if isinstance(inner, _KeyError):
                 lines.append(f"{source}: {inner.key}: {inner.message}")
+            elif error["type"] in ("union_tag_invalid", "union_tag_not_found"):
+                lines.append(f"{source}: {_key_path(error['loc'])}.type: {_describe(error)}")
             else:
                 lines.append(f"{source}: {_key_path(error['loc'])}: {_describe(error)}")
         raise MissionError("\n".join(lines)) from None
