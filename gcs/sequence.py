@@ -117,6 +117,7 @@ class Sequence:
     _tree: bool = True
     _close: bool = False
     _arm_tried: dict[int, float] = field(default_factory=dict)
+    _land_sent: dict[int, float] = field(default_factory=dict)
 
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:
@@ -144,15 +145,18 @@ class Sequence:
     def _fail(self, now: float, text: str) -> None:
         self.failure = text
         self._say(f"FAILED: {text}")
-        if self.phase in AIRBORNE and any(v.armed for v in self.fleet.vehicles):
+        if self.phase in AIRBORNE:
             self._land(now)
         else:
             self._enter(Phase.FAILED, now)
 
     def _land(self, now: float) -> None:
+        """NAV_LAND to every vehicle still ours, armed or not (PX4 accepts it disarmed too):
+        an ARM may have been accepted before its heartbeat says so."""
         for vehicle in self.fleet.vehicles:
-            if vehicle.armed and not vehicle.released:
+            if not vehicle.released:
                 vehicle.land(now)
+                self._land_sent[vehicle.sysid] = now
         self._enter(Phase.LAND, now)
 
     def _elapsed(self, now: float) -> float:
@@ -213,9 +217,15 @@ class Sequence:
                 self._start_goto,
             )
         elif phase == Phase.GOTO:
-            target, accel, sent = self._goto(now, elapsed, state)
-        elif phase == Phase.FORMATION:
-            formation_t = now - (self.formation_t0 or now)
+            if self._goto_arrived(now, elapsed, state):
+                # The formation clock starts at 0 on this very tick.
+                self.formation_t0 = now
+                self._enter(Phase.FORMATION, now)
+                phase = Phase.FORMATION
+            elif self.phase == Phase.GOTO:
+                target, accel, sent = self._goto(now, state)
+        if phase == Phase.FORMATION:
+            formation_t = now - (now if self.formation_t0 is None else self.formation_t0)
             target, accel, sent = self._fly_formation(now, formation_t, state)
         elif phase == Phase.LAND:
             self._landing(now, elapsed)
@@ -298,27 +308,19 @@ class Sequence:
         eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
         return self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))
 
-    def _goto(self, now: float, elapsed: float, state: FleetState) -> _Out:
+    def _goto_arrived(self, now: float, elapsed: float, state: FleetState) -> bool:
+        """True once every commanded airborne vehicle holds at its initial position."""
         goal = self.fleet.initial_positions.T
-        on_ground = goal[2] < GROUND_HEIGHT_M
-        error = goal - state.p
-        a = GOTO_KP * error - GOTO_KD * state.v
-        norm = np.linalg.norm(a, axis=0)
-        a *= np.where(norm > GOTO_ACCEL_MAX, GOTO_ACCEL_MAX / np.where(norm > 0, norm, 1), 1.0)
-        a[:, on_ground] = setpoints.ground_idle_accel(self.g)[:, None]
-        active = self._commandable(state)
-        accel, sent = self._safe_send(now, a, state, active, None)
-        dist = np.linalg.norm(error, axis=0)
+        dist = np.linalg.norm(goal - state.p, axis=0)
         speed = np.linalg.norm(state.v, axis=0)
-        arrived = on_ground | (
+        arrived = (goal[2] < GROUND_HEIGHT_M) | (
             (dist < self.config.goto_tolerance_m) & (speed < self.config.goto_speed_tolerance_mps)
         )
         flying = np.array([v is not None and v.commanded for v in self.fleet.slots])
         if not flying.any():
             self._fail(now, "goto: no vehicle left under GCS control")
         elif np.all(arrived | ~flying):
-            self.formation_t0 = now
-            self._enter(Phase.FORMATION, now)
+            return True
         elif elapsed >= self.config.goto_timeout_s:
             k = int(np.argmax(np.where(flying & ~arrived, dist, -1.0)))
             vehicle = self.fleet.slots[k]
@@ -328,6 +330,16 @@ class Sequence:
                 f"goto: vehicle {vehicle.sysid} (slot {k}) still {dist[k]:.2f} m from its "
                 f"initial position after {elapsed:.0f} s",
             )
+        return False
+
+    def _goto(self, now: float, state: FleetState) -> _Out:
+        """PD to the initial positions; vehicles starting on the ground idle there."""
+        goal = self.fleet.initial_positions.T
+        a = GOTO_KP * (goal - state.p) - GOTO_KD * state.v
+        norm = np.linalg.norm(a, axis=0)
+        a *= np.where(norm > GOTO_ACCEL_MAX, GOTO_ACCEL_MAX / np.where(norm > 0, norm, 1), 1.0)
+        a[:, goal[2] < GROUND_HEIGHT_M] = setpoints.ground_idle_accel(self.g)[:, None]
+        accel, sent = self._safe_send(now, a, state, self._commandable(state), None)
         return goal, accel, sent
 
     def _fly_formation(self, now: float, t: float, state: FleetState) -> _Out:
@@ -353,7 +365,15 @@ class Sequence:
         return cmd.desired_position, accel, sent
 
     def _landing(self, now: float, elapsed: float) -> None:
-        landing = [v for v in self.fleet.vehicles if not v.released and v.armed]
+        landing = [
+            v
+            for v in self.fleet.vehicles
+            if not v.released
+            and v.sysid in self._land_sent
+            # Disarmed only counts from a heartbeat newer than our NAV_LAND.
+            and (v.armed or (v.heartbeat_at or -1.0) <= self._land_sent[v.sysid])
+            and v.link_age(now) < self.config.land_timeout_s
+        ]
         if not landing:
             self._enter(Phase.FAILED if self.failure else Phase.DONE, now)
         elif elapsed >= self.config.land_timeout_s:
