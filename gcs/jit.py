@@ -2,18 +2,40 @@
 
 The formation core is written in the subset of numpy that numba compiles, so the same functions
 run interpreted (set ``FORMATION_NO_JIT=1``, or when numba is missing) and compiled (default).
+
+Compiled code is cached on disk. numba keys its cache on the decorated function's own file only,
+so a cached caller would keep running an edited callee; the cache directory is therefore keyed on
+a hash of every source file that holds compiled code, and any edit starts a fresh cache.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+_PACKAGES = (Path(__file__).resolve().parent, Path(__file__).resolve().parent.parent / "sim")
+
+
+def _source_hash() -> str:
+    digest = hashlib.sha256()
+    for package in _PACKAGES:
+        for path in sorted(package.glob("*.py")):
+            text = path.read_bytes()
+            if b"@jit" in text:
+                digest.update(path.name.encode() + text)
+    return digest.hexdigest()[:16]
+
+
 ENABLED = os.environ.get("FORMATION_NO_JIT", "") == ""
 if ENABLED:
+    os.environ.setdefault(
+        "NUMBA_CACHE_DIR", str(Path.home() / ".cache" / "formation-gcs" / f"numba-{_source_hash()}")
+    )
     try:
         import numba
     except ImportError:  # pragma: no cover - numba is a declared dependency
@@ -24,4 +46,4 @@ def jit(func: F) -> F:
     """Compile ``func`` with numba (nopython, cached on disk) unless JIT is disabled."""
     if not ENABLED:
         return func
-    return numba.njit(cache=True, fastmath=False)(func)  # type: ignore[no-any-return]
+    return numba.njit(cache=True)(func)  # type: ignore[no-any-return]

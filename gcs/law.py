@@ -60,6 +60,22 @@ def coupling(
     n = p.shape[1]
     c = np.zeros((3, n))
     cd = np.zeros((3, n))
+    if not absolute:  # sum_j a_ij (e_i - e_j) = d_i e_i - sum_j a_ij e_j, with e = p - p_d
+        e = p - pd
+        ed = v - vd
+        for i in range(n):
+            d = 0.0
+            for j in range(n):
+                d += a[i, j]
+            for k in range(3):
+                s = 0.0
+                sd = 0.0
+                for j in range(n):
+                    s += a[i, j] * e[k, j]
+                    sd += a[i, j] * ed[k, j]
+                c[k, i] = d * e[k, i] - s
+                cd[k, i] = d * ed[k, i] - sd
+        return c, cd
     for i in range(n):
         for j in range(n):
             aij = a[i, j]
@@ -67,13 +83,8 @@ def coupling(
                 continue
             for k in range(3):
                 rel = p[k, i] - p[k, j]
-                drel = v[k, i] - v[k, j]
-                if absolute:
-                    c[k, i] += aij * (abs(rel) - (pd[k, i] - pd[k, j]))
-                    cd[k, i] += aij * (np.sign(rel) * drel - (vd[k, i] - vd[k, j]))
-                else:
-                    c[k, i] += aij * (rel - (pd[k, i] - pd[k, j]))
-                    cd[k, i] += aij * (drel - (vd[k, i] - vd[k, j]))
+                c[k, i] += aij * (abs(rel) - (pd[k, i] - pd[k, j]))
+                cd[k, i] += aij * (np.sign(rel) * (v[k, i] - v[k, j]) - (vd[k, i] - vd[k, j]))
     return c, cd
 
 

@@ -32,9 +32,9 @@ def adjacency(
             dx = p[0, i] - p[0, j]
             dy = p[1, i] - p[1, j]
             dz = p[2, i] - p[2, j]
-            dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-            if dist <= range_m:
-                a[i, j] = 1.0 if mode == CONSTANT else np.exp(-eta * dist / range_m)
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 <= range_m * range_m:
+                a[i, j] = 1.0 if mode == CONSTANT else np.exp(-eta * np.sqrt(d2) / range_m)
     return a
 
 

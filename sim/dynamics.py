@@ -44,35 +44,46 @@ def derivative(
     ``omega_r`` (N,) is the rotor-speed sum omega_2 + omega_4 - omega_1 - omega_3 (the paper gives
     it no model; 0 is exact for its results, since the attitude law cancels the J_r terms).
     ``accel_ext`` (3, N) is an external acceleration (wind, drag) added to the translational rows.
+    The loop over vehicles is compiled; it keeps the step free of temporary arrays.
     """
-    phi, theta, psi = x[6], x[7], x[8]
-    dphi, dtheta, dpsi = x[9], x[10], x[11]
-    cphi, sphi = np.cos(phi), np.sin(phi)
-    cth, sth = np.cos(theta), np.sin(theta)
-    cpsi, spsi = np.cos(psi), np.sin(psi)
-    u1_m = u[0] / af.m
-    ux = cphi * sth * cpsi + sphi * spsi
-    uy = cphi * sth * spsi - sphi * cpsi
     dx = np.empty_like(x)
-    dx[0] = x[3]
-    dx[1] = x[4]
-    dx[2] = x[5]
-    dx[3] = ux * u1_m + accel_ext[0]
-    dx[4] = uy * u1_m + accel_ext[1]
-    dx[5] = cphi * cth * u1_m - af.g + accel_ext[2]
-    dx[6] = dphi
-    dx[7] = dtheta
-    dx[8] = dpsi
-    dx[9] = (
-        dtheta * dpsi * (af.iy - af.iz) / af.ix
-        - af.jr / af.ix * dtheta * omega_r
-        + af.l / af.ix * u[1]
-    )
-    dx[10] = (
-        dphi * dpsi * (af.iz - af.ix) / af.iy + af.jr / af.iy * dphi * omega_r + af.l / af.iy * u[2]
-    )
-    dx[11] = dphi * dtheta * (af.ix - af.iy) / af.iz + u[3] / af.iz
+    for i in range(x.shape[1]):
+        cphi, sphi = np.cos(x[6, i]), np.sin(x[6, i])
+        cth, sth = np.cos(x[7, i]), np.sin(x[7, i])
+        cpsi, spsi = np.cos(x[8, i]), np.sin(x[8, i])
+        dphi, dtheta, dpsi = x[9, i], x[10, i], x[11, i]
+        u1_m = u[0, i] / af.m
+        dx[0, i] = x[3, i]
+        dx[1, i] = x[4, i]
+        dx[2, i] = x[5, i]
+        dx[3, i] = (cphi * sth * cpsi + sphi * spsi) * u1_m + accel_ext[0, i]  # U_x U_1 / m
+        dx[4, i] = (cphi * sth * spsi - sphi * cpsi) * u1_m + accel_ext[1, i]  # U_y U_1 / m
+        dx[5, i] = cphi * cth * u1_m - af.g + accel_ext[2, i]
+        dx[6, i] = dphi
+        dx[7, i] = dtheta
+        dx[8, i] = dpsi
+        dx[9, i] = (
+            dtheta * dpsi * (af.iy - af.iz) / af.ix
+            - af.jr / af.ix * dtheta * omega_r[i]
+            + af.l / af.ix * u[1, i]
+        )
+        dx[10, i] = (
+            dphi * dpsi * (af.iz - af.ix) / af.iy
+            + af.jr / af.iy * dphi * omega_r[i]
+            + af.l / af.iy * u[2, i]
+        )
+        dx[11, i] = dphi * dtheta * (af.ix - af.iy) / af.iz + u[3, i] / af.iz
     return dx
+
+
+@jit
+def _axpy(x: np.ndarray, a: float, k: np.ndarray) -> np.ndarray:
+    """x + a k, in one pass."""
+    out = np.empty_like(x)
+    flat_x, flat_k, flat_o = x.ravel(), k.ravel(), out.ravel()
+    for j in range(flat_x.size):
+        flat_o[j] = flat_x[j] + a * flat_k[j]
+    return out
 
 
 @jit
@@ -86,10 +97,14 @@ def rk4_step(
 ) -> np.ndarray:
     """One classical Runge-Kutta 4 step of Eq. 4, inputs held constant over the step."""
     k1 = derivative(x, u, af, omega_r, accel_ext)
-    k2 = derivative(x + 0.5 * dt * k1, u, af, omega_r, accel_ext)
-    k3 = derivative(x + 0.5 * dt * k2, u, af, omega_r, accel_ext)
-    k4 = derivative(x + dt * k3, u, af, omega_r, accel_ext)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = derivative(_axpy(x, 0.5 * dt, k1), u, af, omega_r, accel_ext)
+    k3 = derivative(_axpy(x, 0.5 * dt, k2), u, af, omega_r, accel_ext)
+    k4 = derivative(_axpy(x, dt, k3), u, af, omega_r, accel_ext)
+    out = np.empty_like(x)
+    fx, f1, f2, f3, f4, fo = x.ravel(), k1.ravel(), k2.ravel(), k3.ravel(), k4.ravel(), out.ravel()
+    for j in range(fx.size):
+        fo[j] = fx[j] + (dt / 6.0) * (f1[j] + 2.0 * f2[j] + 2.0 * f3[j] + f4[j])
+    return out
 
 
 def initial_state(positions: np.ndarray, attitudes: np.ndarray) -> np.ndarray:
