@@ -372,7 +372,6 @@ class Sequence:
             and v.sysid in self._land_sent
             # Disarmed only counts from a heartbeat newer than our NAV_LAND.
             and (v.armed or (v.heartbeat_at or -1.0) <= self._land_sent[v.sysid])
-            and v.link_age(now) < self.config.land_timeout_s
         ]
         if not landing:
             self._enter(Phase.FAILED if self.failure else Phase.DONE, now)

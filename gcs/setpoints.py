@@ -8,7 +8,7 @@ The safety layer runs on the whole fleet in the shared ENU frame before anything
   with ``hold_on_separation``, both brake to a stop (a = -k_d v);
 * **tilt and thrust**: the thrust vector f = a + g e_z keeps its vertical part within
   [min, max] thrust-to-weight and its horizontal part within f_z tan(max_tilt) (vertical first,
-  like PX4's MPC_THR_XY_MARG allocation).
+  with PX4's MPC_THR_XY_MARG share of the maximum thrust kept for the horizontal part).
 
 Encoding (PX4 1.17, FACTS.md):
 
@@ -85,14 +85,17 @@ class Safe(NamedTuple):
 
 
 def limit_thrust_vector(accel: np.ndarray, g: float, lim: SafetyLimits) -> np.ndarray:
-    """Clip accelerations (3, N) so thrust and tilt stay within the limits, vertical first."""
+    """Clip accelerations (3, N) so thrust and tilt stay within the limits.
+
+    PX4's allocation (PositionControl, MPC_THR_XY_MARG): vertical first, but up to a margin of
+    the maximum thrust stays reserved for the horizontal part, so a saturated climb still steers.
+    """
     f = accel + np.array([[0.0], [0.0], [g]])
-    fz = np.clip(f[2], lim.min_thrust_to_weight * g, lim.max_thrust_to_weight * g)
+    f_max = lim.max_thrust_to_weight * g
     h = np.hypot(f[0], f[1])
-    h_max = np.minimum(
-        fz * np.tan(lim.max_tilt_rad),
-        np.sqrt(np.maximum((lim.max_thrust_to_weight * g) ** 2 - fz**2, 0.0)),
-    )
+    reserved = np.minimum(h, px4.PARAM_DEFAULTS["MPC_THR_XY_MARG"][1] * f_max)
+    fz = np.clip(f[2], lim.min_thrust_to_weight * g, np.sqrt(f_max**2 - reserved**2))
+    h_max = np.minimum(fz * np.tan(lim.max_tilt_rad), np.sqrt(np.maximum(f_max**2 - fz**2, 0.0)))
     scale = np.where(h > h_max, h_max / np.where(h > 0, h, 1.0), 1.0)
     return np.stack([f[0] * scale, f[1] * scale, fz - g])
 

@@ -19,6 +19,7 @@ What it decodes, as PX4 1.17 means it (FACTS.md):
   the latest LOCAL_POSITION_NED. Every PX4 instance has its own origin (FACTS.md, last sections).
 * OFFBOARD exit: once the GCS commands the vehicle in OFFBOARD, any other mode (pilot takeover,
   PX4's offboard-loss failsafe to POSCTL) releases it: the GCS reports it and never fights it.
+  So does a link silent for ``lost_after_s``: PX4 then fails safe on its own.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ class Vehicle:
     command_timeout_s: float = 0.5
     command_attempts: int = 4
     param_period_s: float = 1.0
+    lost_after_s: float = 3.0
     gcs_sysid: int = GCS_SYSTEM_ID
 
     # Decoded state (None until first heard).
@@ -332,6 +334,12 @@ class Vehicle:
                     self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, HOVER_PARAM.encode(), -1
                 )
             )
+        if self.commanded and self.link_age(now) > self.lost_after_s:
+            # Nothing heard at all (killed, out of range): PX4 flies its own failsafe; the
+            # sequence must neither wait for it nor command it again.
+            self.commanded = False
+            self.released = True
+            self._note("error", f"link lost (nothing heard for {self.lost_after_s:g} s)")
         fresh = (
             self.position_at is not None
             and self.attitude_at is not None

@@ -35,7 +35,9 @@ def roundtrip(msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
 
 def test_thrust_vector_limits() -> None:
     lim = limits()
-    a = np.array([[0.0, 30.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 30.0, -30.0]])
+    a = np.array(
+        [[0.0, 30.0, 0.0, 0.0, 30.0], [0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 30.0, -30.0, 30.0]]
+    )
     out = setpoints.limit_thrust_vector(a, G, lim)
     np.testing.assert_allclose(out[:, 0], 0.0)  # hover untouched
     f = out + np.array([[0.0], [0.0], [G]])
@@ -44,6 +46,9 @@ def test_thrust_vector_limits() -> None:
     assert f[2, 1] == pytest.approx(G)
     assert np.linalg.norm(f[:, 2]) == pytest.approx(2.0 * G)  # climb: max thrust
     assert f[2, 3] == pytest.approx(0.1 * G)  # dive: min thrust
+    # Climb and sideways, both saturated: 30 % of the maximum thrust stays horizontal (PX4).
+    assert np.linalg.norm(f[:, 4]) == pytest.approx(2.0 * G)
+    assert np.hypot(f[0, 4], f[1, 4]) == pytest.approx(0.3 * 2.0 * G)
 
 
 def test_accel_to_attitude_inverts_eq4() -> None:

@@ -158,3 +158,14 @@ def test_leaving_offboard_releases_only_a_commanded_vehicle() -> None:
     w.land(1.0)
     w.handle(heartbeat(px4.Px4Mode.AUTO_LAND, 0x9D, 4), 1.5)
     assert not w.released
+
+
+def test_silent_commanded_vehicle_is_released_as_lost() -> None:
+    v = Vehicle(1, 0, lost_after_s=3.0)
+    v.handle(heartbeat(px4.Px4Mode.OFFBOARD, 0x91, 4), 0.0)
+    v.commanded = True
+    v.poll(2.9)
+    assert v.commanded
+    v.poll(3.1)
+    assert v.released and not v.commanded
+    assert any("link lost" in n.text for n in v.drain()[1])
