@@ -322,7 +322,7 @@ class Autopilot:
         LAND_DETECT_HOLD_S of contact = "Landing detected", then disarm after COM_DISARM_LAND
         (or COM_DISARM_PRFLT when the vehicle never took off)."""
         spooled = t - self._armed_t >= self.params["MPC_SPOOLUP_TIME"]
-        if self.landed == LandedState.ON_GROUND:
+        if self.landed in (LandedState.ON_GROUND, LandedState.TAKEOFF):
             if spooled and not kin.ground_contact:
                 self.landed = LandedState.IN_AIR
                 self._contact_since = None

@@ -70,8 +70,11 @@ def gains_from_params(p: Mapping[str, float] | object) -> PositionGains:
 
 
 def _add_if_not_nan(setpoint: np.ndarray, addition: np.ndarray) -> np.ndarray:
-    """PX4 ControlMath::addIfNotNan: a NaN setpoint takes the addition, else both add."""
-    return np.where(np.isnan(setpoint), addition, setpoint + addition)
+    """PX4 ControlMath::addIfNotNan: a NaN setpoint takes the addition, a NaN addition leaves
+    the setpoint, else both add."""
+    return np.where(
+        np.isnan(setpoint), addition, np.where(np.isnan(addition), setpoint, setpoint + addition)
+    )
 
 
 def position_control(

@@ -98,6 +98,25 @@ class Fleet:
         self.faults = Faults(sysids, options.seed)
         self.tel = self._estimate(self._accel)
 
+    def warm_up(self) -> None:
+        """Compile the numba kernels (seconds on a cold cache) before the clock starts, so the
+        first ticks are not late; the state is left untouched."""
+        opts = self.options
+        advance(
+            self.x.copy(),
+            self.ref.copy(),
+            self.eta_cmd,
+            self.u1,
+            opts.airframe,
+            self.att_gains,
+            opts.reference_omega,
+            opts.reference_zeta,
+            opts.physics_dt,
+            0,
+            self._gust,
+        )
+        thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
+
     # ------------------------------------------------------------------ input
     def receive(self, i: int, msg: Any) -> list[tuple[int, bytes]]:
         """A decoded message from a ground station for vehicle ``i``; returns the replies."""

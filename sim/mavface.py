@@ -126,13 +126,16 @@ class MavFace:
 
     def statustexts(self, texts: list[Text]) -> list[bytes]:
         """STATUSTEXTs as PX4 sends them: chunks of 50 characters sharing an id."""
+        self._queue_texts(texts)
+        return self._flush()
+
+    def _queue_texts(self, texts: list[Text]) -> None:
         for severity, text in texts:
             n = px4.STATUSTEXT_CHUNK
             chunks = [text[i : i + n] for i in range(0, len(text), n)]
             text_id, self._text_id = self._text_id, (self._text_id + 1) & 0xFFFF
             for seq, chunk in enumerate(chunks):
                 self._send(mav.MAVLink_statustext_message(severity, chunk.encode(), text_id, seq))
-        return self._flush()
 
     # ------------------------------------------------------------------ streams
     def poll(self, t: float, tel: Telemetry) -> list[bytes]:
@@ -185,7 +188,7 @@ class MavFace:
             msg.command, int(result), 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
         self._send(ack)
-        self.statustexts(texts)  # into the same outbox, after the ACK as PX4 mostly orders them
+        self._queue_texts(texts)  # after the ACK, as PX4 mostly orders them
 
     def _run_command(
         self, t: float, command: int, p: tuple[float, ...]
@@ -243,7 +246,7 @@ class MavFace:
             msg.yaw,
             msg.yaw_rate,
         )
-        self.statustexts(texts)
+        self._queue_texts(texts)
 
     def _on_set_attitude_target(self, t: float, msg: mav.MAVLink_message) -> None:
         self.autopilot.attitude_target(

@@ -248,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
             wind_mps2=args.wind,
         )
         fleet = Fleet(positions, sysids, options, unix_boot_s=time.time())
+        fleet.warm_up()
         if args.fault_script is not None:
             fleet.faults.load_script(args.fault_script.read_text(encoding="utf-8"))
         return asyncio.run(_serve(args, fleet))

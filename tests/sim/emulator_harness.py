@@ -1,0 +1,189 @@
+"""Test harness: a real ``python -m sim serve`` process and a real UDP ground station.
+
+The ground station binds the port the emulator sends to, records every message with the
+emulator time it carries (the latest ATTITUDE ``time_boot_ms``), and offers ``until`` to await a
+condition with a timeout instead of sleeping.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mav
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def free_udp_ports(count: int) -> int:
+    """A base port with ``count`` consecutive free UDP ports on 127.0.0.1."""
+    for base in range(23000 + (os.getpid() % 200) * 50, 60000, 97):
+        socks = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP ports")
+
+
+@dataclass
+class Received:
+    t: float  # emulator time (s) when it arrived
+    msg: Any
+
+
+@dataclass
+class GroundStation(asyncio.DatagramProtocol):
+    """A UDP ground station speaking as system 255 / component 190 (like the captures' GCS)."""
+
+    sysid: int = 255
+    compid: int = 190
+    log: list[Received] = field(default_factory=list)
+    clock: float = -1.0  # emulator time of the newest timestamped message
+    malformed: int = 0
+
+    def __post_init__(self) -> None:
+        self._parser = mav.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._packer = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        self._changed = asyncio.Event()
+        self.transport: asyncio.DatagramTransport | None = None
+        self.remote: tuple[str, int] | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        for msg in self._parser.parse_buffer(data) or []:
+            if msg.get_type() == "BAD_DATA":
+                self.malformed += 1
+                continue
+            if msg.get_type() == "ATTITUDE":
+                self.clock = msg.time_boot_ms / 1000.0
+            self.log.append(Received(self.clock, msg))
+        self._changed.set()
+
+    def send(self, msg: Any, to: tuple[str, int] | None = None) -> None:
+        assert self.transport is not None
+        self.transport.sendto(msg.pack(self._packer), to or self.remote)
+        self._packer.seq = (self._packer.seq + 1) % 256
+
+    def send_raw(self, data: bytes, to: tuple[str, int] | None = None) -> None:
+        assert self.transport is not None
+        self.transport.sendto(data, to or self.remote)
+
+    async def until(self, cond: Callable[[], Any], timeout: float, what: str = "") -> Any:
+        """Await ``cond()`` truthy, re-checked on every datagram; fail after ``timeout`` s."""
+
+        async def wait() -> Any:
+            while True:
+                value = cond()
+                if value:
+                    return value
+                self._changed.clear()
+                await self._changed.wait()
+
+        try:
+            return await asyncio.wait_for(wait(), timeout)
+        except TimeoutError:
+            raise AssertionError(
+                f"timed out after {timeout} s waiting for {what or cond}"
+            ) from None
+
+    async def until_time(self, t: float, speed: float, what: str = "") -> None:
+        """Await emulator time ``t`` (wall timeout from the speed plus slack)."""
+        await self.until(
+            lambda: self.clock >= t,
+            max(t - self.clock, 0) / speed + 10.0,
+            what or f"emulator time {t:.2f}",
+        )
+
+    def of_type(self, kind: str, since: float = -1.0) -> list[Received]:
+        return [r for r in self.log if r.msg.get_type() == kind and r.t >= since]
+
+
+async def open_gcs(port: int, remote_port: int) -> GroundStation:
+    """A ground station on 127.0.0.1:``port`` talking to the emulator at ``remote_port``. Its
+    receive buffer is large so a busy test machine does not drop the few datagrams compared."""
+    loop = asyncio.get_running_loop()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+    sock.bind(("127.0.0.1", port))
+    _, gcs = await loop.create_datagram_endpoint(GroundStation, sock=sock)
+    gcs.remote = ("127.0.0.1", remote_port)
+    return gcs
+
+
+class Emulator:
+    """``python -m sim serve`` as a child process (started with :meth:`start`)."""
+
+    def __init__(self, *args: str) -> None:
+        self.args = [sys.executable, "-m", "sim", "serve", *args]
+        self.proc: asyncio.subprocess.Process | None = None
+        self.banner = ""
+
+    async def start(self, timeout: float = 60.0) -> None:
+        self.proc = await asyncio.create_subprocess_exec(
+            *self.args, cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+        )
+        assert self.proc.stdout is not None
+        line = await asyncio.wait_for(self.proc.stdout.readline(), timeout)
+        self.banner = line.decode()
+        if not self.banner.startswith("sim serve:"):
+            err = (await self.proc.stderr.read()).decode() if self.proc.stderr else ""
+            raise AssertionError(f"emulator did not start: {self.banner!r} {err}")
+
+    async def stop(self, timeout: float = 10.0) -> tuple[int, str, str]:
+        """SIGTERM, then the exit code and the rest of stdout / stderr."""
+        assert self.proc is not None
+        if self.proc.returncode is None:
+            self.proc.send_signal(signal.SIGTERM)
+        out, err = await asyncio.wait_for(self.proc.communicate(), timeout)
+        return self.proc.returncode or 0, out.decode(), err.decode()
+
+
+def message(kind: str, fields: dict[str, Any]) -> Any:
+    """A pymavlink message from a capture's decoded fields (strings back to bytes)."""
+    cls = getattr(mav, f"MAVLink_{kind.lower()}_message")
+    args = {k: (v.encode() if isinstance(v, str) else v) for k, v in fields.items()}
+    return cls(**{k: args[k] for k in cls.fieldnames})
+
+
+def heartbeat_states(gcs: GroundStation, sysid: int = 1) -> list[tuple[int, int, int]]:
+    """HEARTBEAT (base_mode, custom_mode, system_status), consecutive duplicates removed."""
+    out: list[tuple[int, int, int]] = []
+    for r in gcs.of_type("HEARTBEAT"):
+        if r.msg.get_srcSystem() != sysid:
+            continue
+        s = (r.msg.base_mode, r.msg.custom_mode, r.msg.system_status)
+        if not out or out[-1] != s:
+            out.append(s)
+    return out
+
+
+def dedup(values: list[Any]) -> list[Any]:
+    out: list[Any] = []
+    for v in values:
+        if not out or out[-1] != v:
+            out.append(v)
+    return out
+
+
+def is_subsequence(needle: list[Any], hay: list[Any]) -> bool:
+    it = iter(hay)
+    return all(any(x == y for y in it) for x in needle)
