@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -102,6 +104,20 @@ def test_bad_files_cover_the_faults_of_issue_2() -> None:
         "not valid TOML",
     ):
         assert needle in expectations, needle
+
+
+def test_command_line_refuses_a_bad_file_with_the_message_only(tmp_path: Path) -> None:
+    path = BAD / "self-loop.toml"
+    done = subprocess.run(
+        [sys.executable, "-m", "sim", "study", str(path), "--no-figures", "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert done.returncode == 2
+    output = " ".join((done.stdout + done.stderr).split())  # the console may wrap long lines
+    assert output == f"{path}: graph.edges[7]: self-loop 3 -> 3"
 
 
 def test_missing_file_is_named() -> None:
