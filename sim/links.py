@@ -64,7 +64,11 @@ class _Endpoint(asyncio.DatagramProtocol):
             target = getattr(msg, "target_system", 0)
             for i in self.indices:
                 if len(self.indices) == 1 or target in (0, self.link.sysids[i]):
-                    self.link.deliver(i, msg)
+                    try:
+                        self.link.deliver(i, msg)
+                    except (ValueError, TypeError, AttributeError, OverflowError):
+                        # A well-formed packet with absurd content: dropped, never fatal.
+                        self.link.stats["malformed"] += 1
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable when nobody listens yet: expected, PX4 keeps sending too.

@@ -42,6 +42,11 @@ CUSTOM_VERSION = list(b"fgcs-emu")  # AUTOPILOT_VERSION custom version bytes: th
 BATTERY_CELL_MV = 4050  # a 4S pack at rest, as PX4 SITL's simulated battery (16.2 V)
 
 
+def _int(value: float) -> int:
+    """A command parameter as an integer; MAVSDK sends NaN for unused ones."""
+    return int(value) if math.isfinite(value) else 0
+
+
 class _Outbox:
     """File-like sink for pymavlink's ``send``: collects one packet per datagram."""
 
@@ -195,21 +200,21 @@ class MavFace:
     ) -> tuple[AckResult, list[Text]]:
         ap = self.autopilot
         if command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            return ap.arm(t, p[0] == 1.0, int(p[1]) == FORCE_DISARM_MAGIC)
+            return ap.arm(t, p[0] == 1.0, _int(p[1]) == FORCE_DISARM_MAGIC)
         if command == mav.MAV_CMD_DO_SET_MODE:
-            return ap.set_mode(t, int(p[1]), int(p[2]))
+            return ap.set_mode(t, _int(p[1]), _int(p[2]))
         if command == mav.MAV_CMD_NAV_TAKEOFF:
             return ap.takeoff(t, p[6])
         if command == mav.MAV_CMD_NAV_LAND:
             return ap.land(t)
         if command == mav.MAV_CMD_REQUEST_MESSAGE:
-            return self._request_message(t, int(p[0])), []
+            return self._request_message(t, _int(p[0])), []
         if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return self._request_message(t, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION), []
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(t, int(p[0]), p[1]), []
+            return self._set_interval(t, _int(p[0]), p[1] if math.isfinite(p[1]) else 0.0), []
         if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msgid = int(p[0])
+            msgid = _int(p[0])
             period = self._interval.get(msgid)
             interval_us = -1 if period is None else round(period * 1e6)
             if msgid not in self._builders:

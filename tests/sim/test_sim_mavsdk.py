@@ -1,0 +1,94 @@
+"""MAVSDK accepts the emulator: the in-process mavsdk 4.x asyncio API flies one vehicle through
+connect, health all OK, arm, takeoff, offboard velocity, land and auto-disarm, like the
+``mavsdk_connect`` capture did on PX4 SITL. Real process, real UDP, real MAVSDK; emulator at
+``--speed`` 2 (MAVSDK's own timeouts are wall time, so not faster)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+from emulator_harness import Emulator, free_udp_ports
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode
+
+SPEED = 2.0
+
+
+async def _poll(get, cond, timeout: float, what: str):
+    """Await ``cond(await get())`` with a timeout (MAVSDK getters return the latest value)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = await get()
+        if cond(value):
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}; last {value}")
+        await asyncio.sleep(0.05)  # polling MAVSDK's cached telemetry, not synchronising
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_mavsdk_flies_the_emulator() -> None:
+    base = free_udp_ports(2)
+    emu = Emulator(
+        "--vehicles",
+        "1",
+        "--speed",
+        str(SPEED),
+        "--local-port",
+        str(base + 1),
+        "--remote-port",
+        str(base),
+        "--remote-port-max",
+        str(base),
+    )
+    await emu.start()
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    mavsdk = Mavsdk(config)
+    try:
+        await mavsdk.add_any_connection(f"udpin://127.0.0.1:{base}")
+        system = await mavsdk.first_autopilot(timeout_s=20.0)
+        assert system is not None, "MAVSDK saw no autopilot"
+        telemetry, action, offboard = (
+            TelemetryAsync(system),
+            ActionAsync(system),
+            OffboardAsync(system),
+        )
+        health = await _poll(
+            telemetry.health,
+            lambda h: (
+                h.is_gyrometer_calibration_ok
+                and h.is_accelerometer_calibration_ok
+                and h.is_magnetometer_calibration_ok
+                and h.is_local_position_ok
+                and h.is_global_position_ok
+                and h.is_home_position_ok
+                and h.is_armable
+            ),
+            30.0,
+            "health all OK",
+        )
+        assert health.is_armable
+        assert await action.get_takeoff_altitude() == pytest.approx(2.5)
+        await action.arm()
+        await action.takeoff()
+        await _poll(telemetry.position, lambda p: p.relative_altitude_m > 2.0, 30.0, "2 m up")
+        await _poll(telemetry.flight_mode, lambda m: m == FlightMode.HOLD, 20.0, "HOLD")
+        await offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+        await _poll(telemetry.flight_mode, lambda m: m == FlightMode.OFFBOARD, 10.0, "OFFBOARD")
+        await _poll(telemetry.velocity_ned, lambda v: v.north_m_s > 0.8, 20.0, "1 m/s north")
+        await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+        await offboard.stop()
+        await action.land()
+        await _poll(telemetry.armed, lambda a: not a, 60.0, "disarmed after landing")
+    finally:
+        mavsdk.destroy()
+        code, _out, err = await emu.stop()
+    assert code == 0, err
