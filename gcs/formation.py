@@ -45,7 +45,15 @@ def law_params(mission: Mission) -> law.LawParams:
     c, v, lim = mission.control, mission.vehicle, mission.limits
     weight = v.mass_kg * v.gravity_mps2
     return law.LawParams(
-        variant=law.VARIANTS[c.law],
+        variant=law.IMPROVED if c.law == "improved" else law.PAPER,
+        readings=law.PRINTED
+        if c.law == "literal"
+        else law.Readings(
+            c.readings.eq11 == "absolute",
+            c.readings.eq18_19_switch == "e_dot",
+            c.readings.eq22_23_input == "velocity_error",
+            c.readings.eq21 == "printed",
+        ),
         k1=np.array(c.k1, dtype=float),
         k2=np.array(c.k2, dtype=float),
         psi_d=c.desired_yaw_rad,

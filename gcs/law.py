@@ -5,13 +5,11 @@ vehicles, in the paper's z-up frame (ENU, see gcs.frames). The law returns the c
 acceleration (excluding gravity), the commanded thrust U1 and the desired Euler angles, so the
 ground station can send either an acceleration or an attitude-and-thrust setpoint.
 
-Three variants (docs/laws.md derives each and the paper-notes behind them):
+Two structures and four printed readings (docs/laws.md derives each, docs/paper.md says why):
 
-``PAPER``    Eqs. 6-19 applied per axis with the readings the paper's own proof supports: Eq. 11
-             signed, e_d_ij = (z_i - z_j) - delta_ij; Eqs. 18-19 switch on sgn(e_hat) like
-             Eq. 13; Eqs. 20-23 invert the commanded thrust vector (U_x, U_y of Eqs. 18-19).
-``LITERAL``  the text as printed: |z_i - z_j| in Eq. 11, sgn(e_dot) in Eqs. 18-19, U_ex, U_ey
-             from the velocity error (Eqs. 22-23) in Eqs. 20-21, including its 1/cos(psi).
+``PAPER``    Eqs. 6-19 applied per axis. Each point where the text is wrong or ambiguous is a
+             reading flag in :class:`Readings`; the default is the one the paper's own proof
+             supports, and ``law = "literal"`` sets every flag to the text as printed.
 ``IMPROVED`` the paper's structure (same sliding variable, same graph coupling, Lyapunov reaching)
              with a sqrt-shaped surface that respects an acceleration budget, a proportional
              reaching term, a boundary layer instead of sgn, and tilt / thrust limits.
@@ -26,15 +24,27 @@ import numpy as np
 from gcs.jit import jit
 
 PAPER = 0
-LITERAL = 1
 IMPROVED = 2
-VARIANTS = {"paper": PAPER, "literal": LITERAL, "improved": IMPROVED}
+
+
+class Readings(NamedTuple):
+    """How the PAPER structure reads each printed equation (True = as printed)."""
+
+    eq11_absolute: bool  # e_d = |z_i - z_j| - delta_ij instead of the signed difference
+    eq18_sgn_of_e_dot: bool  # Eqs. 18-19 switch on sgn(e_dot_x) instead of sgn(e_hat_x)
+    eq22_velocity_error: bool  # U_ex, U_ey from the velocity error instead of Eqs. 18-19
+    eq21_printed: bool  # theta_d by Eq. 21's asin with 1/cos(psi) instead of the atan2 inversion
+
+
+RECOMMENDED = Readings(False, False, False, False)
+PRINTED = Readings(True, True, True, True)
 
 
 class LawParams(NamedTuple):
     """Gains and limits of the position law; arrays are per axis (x, y, z)."""
 
-    variant: int
+    variant: int  # PAPER or IMPROVED
+    readings: Readings
     k1: np.ndarray  # Eq. 9 backstepping gains
     k2: np.ndarray  # Eqs. 13, 18, 19 switching gains
     psi_d: float  # constant desired yaw (rad, ENU)
@@ -160,7 +170,8 @@ def position_law(
     k2 = params.k2.reshape(3, 1)
     e1 = p - pd  # Eq. 6
     e1_dot = v - vd  # Eq. 10: e_2 - k_1 e_1
-    c, cd = coupling(p, v, pd, vd, a, params.variant == LITERAL)
+    rd = params.readings
+    c, cd = coupling(p, v, pd, vd, a, rd.eq11_absolute and params.variant == PAPER)
     phi, theta, psi = eta[0], eta[1], eta[2]
     if params.variant == IMPROVED:
         xi = (1.0 + k1) * e1 + c  # the position part of e_hat (Eq. 12)
@@ -183,24 +194,31 @@ def position_law(
         e2 = e1_dot + k1 * e1  # Eqs. 7, 9
         e_hat = e2 + e1 + c  # Eq. 12
         sw = np.sign(e_hat)
-        if params.variant == LITERAL:
-            sw[0] = np.sign(e1_dot[0])  # Eqs. 18-19 as printed: sgn(e_dot_x), sgn(e_dot_y)
+        if rd.eq18_sgn_of_e_dot:
+            sw[0] = np.sign(e1_dot[0])
             sw[1] = np.sign(e1_dot[1])
         # Eq. 13 (and 18-19): -e1_dot + z_d2_dot - k2 sgn - sum a e_d_dot, z_d2_dot = ad - k1 e1_dot
         acc = -e1_dot + (ad - k1 * e1_dot) - k2 * sw - cd
-        u1 = params.m * (acc[2] + params.g) / np.maximum(np.cos(phi) * np.cos(theta), 1e-3)
-        if params.variant == LITERAL:
-            safe_u1 = np.where(np.abs(u1) < 1e-9, 1e-9, u1)
+        cc = np.maximum(np.cos(phi) * np.cos(theta), 1e-3)
+        u1 = params.m * (acc[2] + params.g) / cc
+        safe_u1 = np.where(np.abs(u1) < 1e-9, 1e-9, u1)
+        if rd.eq22_velocity_error:
             uex = (vd[0] - v[0]) * params.m / safe_u1  # Eq. 22
             uey = (vd[1] - v[1]) * params.m / safe_u1  # Eq. 23
+        else:
+            uex = params.m * acc[0] / safe_u1  # U_x of Eq. 18
+            uey = params.m * acc[1] / safe_u1  # U_y of Eq. 19
+        if rd.eq21_printed:
             phi_d = np.arcsin(np.clip(uex * np.sin(psi) - uey * np.cos(psi), -1.0, 1.0))  # Eq. 20
             den = np.cos(phi) * np.cos(psi)
             den = np.where(np.abs(den) < 1e-9, 1e-9, den)
             theta_d = np.arcsin(np.clip(uex / den - np.sin(psi) * np.sin(phi) / den, -1.0, 1.0))
-        else:
-            thrust_vec = acc.copy()
-            thrust_vec[2] = acc[2] + params.g
-            phi_d, theta_d = thrust_to_attitude(thrust_vec, psi)
+        else:  # (U_x, U_y, cos(phi) cos(theta)) is the thrust direction F / U_1 of Eqs. 13, 18-19
+            b = np.empty_like(acc)
+            b[0] = uex
+            b[1] = uey
+            b[2] = cc
+            phi_d, theta_d = thrust_to_attitude(b, psi)
     eta_d = np.empty_like(eta)
     eta_d[0] = phi_d
     eta_d[1] = theta_d

@@ -70,6 +70,26 @@ class ImprovedGains(_Strict):
     )
 
 
+class Readings(_Strict):
+    """How the ``paper`` law reads each equation the text gets wrong (docs/paper.md); the defaults
+    are the readings the paper's proof supports, ``law = "literal"`` takes every printed one."""
+
+    eq11: Literal["signed", "absolute"] = Field(
+        "signed",
+        description="e_d_ij = (z_i - z_j) - delta_ij, or |z_i - z_j| - delta_ij as printed",
+    )
+    eq18_19_switch: Literal["e_hat", "e_dot"] = Field(
+        "e_hat", description="Eqs. 18-19 switch on sgn(e_hat) like Eq. 13, or sgn(e_dot) as printed"
+    )
+    eq22_23_input: Literal["position_law", "velocity_error"] = Field(
+        "position_law",
+        description="U_ex, U_ey are the U_x, U_y of Eqs. 18-19, or the velocity error as printed",
+    )
+    eq21: Literal["atan2", "printed"] = Field(
+        "atan2", description="theta_d by the thrust-vector inversion, or Eq. 21's asin / cos(psi)"
+    )
+
+
 class Control(_Strict):
     """The law and its gains (Section 5: all k = 2 but the attitude switching gains 0.001)."""
 
@@ -85,6 +105,7 @@ class Control(_Strict):
     attitude_k2: PositiveVec3 = Field(
         [0.001, 0.001, 0.001], description="k_phi2, k_theta2, k_psi2 (Eqs. 30, 35, 36)"
     )
+    readings: Readings = Field(default_factory=Readings)
     improved: ImprovedGains = Field(default_factory=ImprovedGains)
 
 

@@ -55,3 +55,35 @@ def test_paper_law_chatters_where_improved_does_not():
     paper = _run("tetrahedron", "paper", "constant", 25.0)
     late = paper.trace.eta_d[paper.trace.t >= 10.0]
     assert np.abs(np.diff(late[:, :2], axis=0)).max() > 0.05
+
+
+def _with_reading(name, adjacency, key, value):
+    m = load_mission(f"missions/{name}.toml").with_adjacency(adjacency).with_duration(50.0)
+    readings = m.control.readings.model_copy(update={key: value})
+    return study.run(
+        m.model_copy(update={"control": m.control.model_copy(update={"readings": readings})})
+    )
+
+
+@pytest.mark.parametrize("name", MISSIONS)
+def test_absolute_eq11_alone_settles_on_a_wrong_equilibrium(name):
+    """|z_i - z_j| couples pairs with a negative desired displacement the wrong way: with
+    constant weights the formation stops metres off; Eq. 37's small weights shrink the bias."""
+    constant = _with_reading(name, "constant", "eq11", "absolute")
+    weighted = _with_reading(name, "weighted", "eq11", "absolute")
+    final_c = np.linalg.norm(constant.pos_err[-1], axis=0).max()
+    final_w = np.linalg.norm(weighted.pos_err[-1], axis=0).max()
+    assert final_c > 1.0
+    assert 0.01 < final_w < final_c
+
+
+@pytest.mark.parametrize("name", MISSIONS)
+def test_printed_eq21_is_harmless_at_the_papers_yaw(name):
+    r = _with_reading(name, "weighted", "eq21", "printed")
+    assert np.linalg.norm(r.pos_err[-1], axis=0).max() < 0.01
+
+
+@pytest.mark.parametrize("name", MISSIONS)
+def test_sgn_of_e_dot_in_eqs_18_19_loses_x_y(name):
+    r = _with_reading(name, "weighted", "eq18_19_switch", "e_dot")
+    assert np.linalg.norm(r.pos_err[-1, :2], axis=0).min() > 0.5
