@@ -68,6 +68,8 @@ class Fleet:
         unix_boot_s: float,
     ) -> None:
         n = positions_enu.shape[0]
+        if len(sysids) != n or not all(1 <= s <= 255 for s in sysids):
+            raise ValueError("one MAVLink system id (1..255) per vehicle is needed")
         self.n = n
         self.sysids = sysids
         self.options = options
