@@ -57,7 +57,8 @@ def spanning_tree_root(a: np.ndarray) -> int | None:
     reach = (a.T > 0) | np.eye(n, dtype=bool)  # reach[j, i]: one hop j -> i
     closure = reach.copy()
     for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))) + 1)):
-        closure = closure | ((closure.astype(np.int64) @ closure.astype(np.int64)) > 0)
+        c = closure.astype(np.float64)  # BLAS matmul; integer matmul is ~100x slower
+        closure = closure | ((c @ c) > 0.0)
     roots = np.flatnonzero(closure.all(axis=1))
     return int(roots[0]) if roots.size else None
 

@@ -1,0 +1,202 @@
+"""Cost of the ground station's control loop: ``python bench/gcs.py [--sizes 8 64 254]``.
+
+MAVLink system ids are 1..255 and 255 is this GCS, so 254 vehicles stand in for "256".
+
+For N vehicles on a ring graph (every vehicle in range), all commanded in the formation phase:
+
+1. **tick cost** (sans-I/O, no sockets): decoding one LOCAL_POSITION_NED + ATTITUDE datagram per
+   vehicle, then one control tick (fleet state, formation law, safety layer, one
+   SET_POSITION_TARGET_LOCAL_NED per vehicle encoded to MAVLink 2 bytes);
+2. **end-to-end latency** over real UDP on 127.0.0.1: an emitter process sends every vehicle's
+   LOCAL_POSITION_NED and ATTITUDE at 50 Hz through one socket (vehicles told apart by system id,
+   as behind a MAVLink router); the GCS runs its 50 Hz schedule on absolute deadlines; latency is
+   from a state's arrival to the send of the setpoint computed from it (p50 / p99), and the
+   GCS process's CPU time per vehicle.
+
+Numbers vary with the load on the machine; quote them with the core count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from gcs.fleet import Fleet  # noqa: E402
+from gcs.formation import Formation  # noqa: E402
+from gcs.link import Link, PeerCodec, parse_url  # noqa: E402
+from gcs.mission import Mission, load_mission, parse_mission  # noqa: E402
+from gcs.sequence import Phase, Sequence  # noqa: E402
+from gcs.setpoints import SafetyLimits  # noqa: E402
+
+RATE_HZ = 50.0
+
+
+def ring_mission(n: int) -> Mission:
+    """The cube mission resized to ``n`` vehicles on a grid, ring graph, everything in range."""
+    data = load_mission(ROOT / "missions" / "cube.toml").model_dump()
+    side = int(np.ceil(np.sqrt(n)))
+    grid = [[4.0 * (k % side), 4.0 * (k // side), 0.0] for k in range(n)]
+    data["formation"] = {"vehicles": list(range(1, n + 1)), "offsets_m": grid}
+    data["initial"] = {"positions_m": grid, "attitudes_rad": [[0.0, 0.0, 0.0]] * n}
+    data["graph"]["edges"] = [[k + 1, (k + 1) % n + 1] for k in range(n)]
+    data["graph"]["range_m"] = 1e4
+    data["limits"]["geofence_min_m"] = [-1e4, -1e4, -10.0]
+    data["limits"]["geofence_max_m"] = [1e4, 1e4, 1e3]
+    data["gcs"]["sysids"] = None
+    return parse_mission(data, f"ring-{n}")
+
+
+def flying_sequence(mission: Mission) -> Sequence:
+    """A sequence already in the formation phase with every vehicle commanded."""
+    fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
+    fleet.place(use_geodetic=False)
+    v = mission.vehicle
+    seq = Sequence(
+        fleet,
+        Formation(mission),
+        SafetyLimits.from_mission(mission.limits),
+        v.mass_kg,
+        v.gravity_mps2,
+        1e9,
+    )
+    seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
+    for vehicle in fleet.vehicles:
+        vehicle.commanded = True
+    return seq
+
+
+def state_packets(mission: Mission, t_ms: int) -> list[bytes]:
+    """One LOCAL_POSITION_NED and one ATTITUDE datagram per vehicle (MAVLink 2 bytes)."""
+    out = []
+    for sysid, p in zip(mission.sysids(), mission.initial_positions, strict=True):
+        mav = mavlink.MAVLink(None, sysid, 1)
+        lpn = mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -p[2], 0.0, 0.0, 0.0)
+        att = mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        out += [bytes(lpn.pack(mav)), bytes(att.pack(mav))]
+    return out
+
+
+def tick_cost(n: int, ticks: int) -> dict[str, float]:
+    """Median microseconds per tick: decoding the states, and the control tick itself."""
+    mission = ring_mission(n)
+    seq = flying_sequence(mission)
+    codec, out_codec = PeerCodec(255, 190), PeerCodec(255, 190)
+    packets = state_packets(mission, 0)
+    decode_us, tick_us = [], []
+    for k in range(ticks + 5):
+        now = k / RATE_HZ
+        t0 = time.perf_counter()
+        for data in packets:
+            for msg in codec.decode(data)[0]:
+                seq.fleet.by_sysid[msg.get_srcSystem()].handle(msg, now)
+        t1 = time.perf_counter()
+        seq.tick(now)
+        for vehicle in seq.fleet.vehicles:
+            for msg in vehicle.drain()[0]:
+                out_codec.encode(msg)
+        t2 = time.perf_counter()
+        if k >= 5:  # after the first ticks (numba compilation, caches)
+            decode_us.append((t1 - t0) * 1e6)
+            tick_us.append((t2 - t1) * 1e6)
+    return {"decode_us": float(np.median(decode_us)), "tick_us": float(np.median(tick_us))}
+
+
+def emit(n: int, port: int, seconds: float) -> None:
+    """The emitter process: every vehicle's state at 50 Hz to 127.0.0.1:port, one socket."""
+    mission = ring_mission(n)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    t0 = time.monotonic()
+    k = 0
+    while (now := time.monotonic() - t0) < seconds:
+        for data in state_packets(mission, int(now * 1000)):
+            s.sendto(data, ("127.0.0.1", port))
+        k += 1
+        time.sleep(max(0.0, t0 + k / RATE_HZ - time.monotonic()))
+
+
+async def latency(n: int, seconds: float) -> dict[str, float]:
+    """Arrival -> setpoint-sent latency (ms) and GCS CPU per vehicle (% of one core) at 50 Hz."""
+    mission = ring_mission(n)
+    seq = flying_sequence(mission)
+    arrived: dict[int, float] = {}
+    lat_ms: list[float] = []
+    t_start = time.monotonic()
+
+    def on_message(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        vehicle = seq.fleet.by_sysid.get(msg.get_srcSystem())
+        if vehicle is not None:
+            now = time.monotonic()
+            vehicle.handle(msg, now - t_start)
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                arrived[vehicle.sysid] = now
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), on_message).open()
+    proc = subprocess.Popen(
+        [sys.executable, __file__, "--emit", str(n), str(port), str(seconds + 1.0)]
+    )
+    await asyncio.sleep(1.0)  # let the emitter start; measurement starts after
+    cpu0, wall0, k = time.process_time(), time.monotonic(), 0
+    while time.monotonic() - wall0 < seconds:
+        k += 1
+        await asyncio.sleep(max(0.0, wall0 + k / RATE_HZ - time.monotonic()))
+        seq.tick(time.monotonic() - t_start)
+        for vehicle in seq.fleet.vehicles:
+            for msg in vehicle.drain()[0]:
+                link.send(msg, addr=("127.0.0.1", 9))  # discard port: we time the send only
+            t_sent = time.monotonic()
+            t_arr = arrived.pop(vehicle.sysid, None)
+            if t_arr is not None:
+                lat_ms.append((t_sent - t_arr) * 1e3)
+    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    link.close()
+    proc.wait()
+    return {
+        "latency_p50_ms": float(np.percentile(lat_ms, 50)),
+        "latency_p99_ms": float(np.percentile(lat_ms, 99)),
+        "cpu_pct_per_vehicle": 100.0 * cpu / n,
+        "cpu_pct_total": 100.0 * cpu,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 254])
+    parser.add_argument("--seconds", type=float, default=5.0)
+    parser.add_argument("--emit", nargs=3, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.emit:
+        emit(int(args.emit[0]), int(args.emit[1]), float(args.emit[2]))
+        return
+    print(f"{os.cpu_count()} cores; control rate {RATE_HZ:g} Hz")
+    print(
+        f"{'N':>5} {'decode us':>10} {'tick us':>9} {'us/veh':>7} {'lat p50 ms':>11} "
+        f"{'lat p99 ms':>11} {'CPU %/veh':>10} {'CPU % all':>10}"
+    )
+    for n in args.sizes:
+        cost = tick_cost(n, 200)
+        lat = asyncio.run(latency(n, args.seconds))
+        per = (cost["decode_us"] + cost["tick_us"]) / n
+        print(
+            f"{n:>5} {cost['decode_us']:>10.0f} {cost['tick_us']:>9.0f} {per:>7.1f} "
+            f"{lat['latency_p50_ms']:>11.2f} {lat['latency_p99_ms']:>11.2f} "
+            f"{lat['cpu_pct_per_vehicle']:>10.2f} {lat['cpu_pct_total']:>10.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
