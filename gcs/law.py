@@ -99,41 +99,35 @@ def coupling(
 
 
 @jit
-def sqrt_surface(xi: np.ndarray, xi0: float) -> tuple[np.ndarray, np.ndarray]:
+def sqrt_surface(xi: float, xi0: float) -> tuple[float, float]:
     """f(xi) and f'(xi): identity for |xi| <= xi0, sgn(xi) sqrt(2 xi0 |xi| - xi0^2) beyond.
 
     On the surface e_dot = -f(xi) with xi ~ c e, braking needs c * xi0 of deceleration wherever the
     root branch is active (the sqrt controller of ArduPilot's position loops).
     """
-    if xi0 <= 0.0:
-        return xi.copy(), np.ones_like(xi)
-    mag = np.abs(xi)
-    root = np.sqrt(np.maximum(2.0 * xi0 * mag - xi0 * xi0, 1e-12))
-    lin = mag <= xi0
-    f = np.where(lin, xi, np.sign(xi) * root)
-    fp = np.where(lin, 1.0, xi0 / root)
-    return f, fp
+    mag = abs(xi)
+    if xi0 <= 0.0 or mag <= xi0:
+        return xi, 1.0
+    root = np.sqrt(2.0 * xi0 * mag - xi0 * xi0)
+    return np.sign(xi) * root, xi0 / root
 
 
 @jit
-def limit_acceleration(acc: np.ndarray, params: LawParams) -> np.ndarray:
-    """Clip the commanded acceleration to the thrust range and tilt limit, vertical first."""
-    out = acc.copy()
-    lo = params.thrust_min / params.m
+def limit_acceleration(
+    ax: float, ay: float, az: float, params: LawParams
+) -> tuple[float, float, float]:
+    """Clip a commanded acceleration to the thrust range and tilt limit, vertical first."""
     hi = params.thrust_max / params.m
-    fz = np.clip(acc[2] + params.g, lo, hi)
-    out[2] = fz - params.g
-    h_max = np.minimum(fz * np.tan(params.tilt_max), np.sqrt(np.maximum(hi * hi - fz * fz, 0.0)))
-    h = np.sqrt(acc[0] * acc[0] + acc[1] * acc[1])
-    scale = np.where(h > h_max, h_max / np.maximum(h, 1e-12), 1.0)
-    out[0] = acc[0] * scale
-    out[1] = acc[1] * scale
-    return out
+    fz = min(max(az + params.g, params.thrust_min / params.m), hi)
+    h_max = min(fz * np.tan(params.tilt_max), np.sqrt(max(hi * hi - fz * fz, 0.0)))
+    h = np.sqrt(ax * ax + ay * ay)
+    scale = h_max / h if h > h_max else 1.0
+    return ax * scale, ay * scale, fz - params.g
 
 
 @jit
-def thrust_to_attitude(f: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Roll and pitch that point the body z axis along ``f`` (3, N) at yaw ``psi`` (Eqs. 20-21).
+def tilt_angles(fx: float, fy: float, fz: float, psi: float) -> tuple[float, float]:
+    """Roll and pitch that point the body z axis along (fx, fy, fz) at yaw ``psi`` (Eqs. 20-21).
 
     With R = Rz(psi) Ry(theta) Rx(phi), R e3 = (c_phi s_theta c_psi + s_phi s_psi,
     c_phi s_theta s_psi - s_phi c_psi, c_phi c_theta) (the U_x, U_y of Eq. 4). Rotating f by
@@ -141,12 +135,21 @@ def thrust_to_attitude(f: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.n
     (Eq. 20 exactly) and theta = atan2(b_x c_psi + b_y s_psi, b_z): Eq. 21 without its 1/cos(psi)
     singularity, equal to it wherever Eq. 21 is defined.
     """
-    norm = np.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
-    norm = np.maximum(norm, 1e-12)
-    bx, by, bz = f[0] / norm, f[1] / norm, f[2] / norm
+    norm = max(np.sqrt(fx * fx + fy * fy + fz * fz), 1e-12)
     cpsi, spsi = np.cos(psi), np.sin(psi)
-    phi = np.arcsin(np.clip(bx * spsi - by * cpsi, -1.0, 1.0))
-    theta = np.arctan2(bx * cpsi + by * spsi, bz)
+    phi = np.arcsin(min(max((fx * spsi - fy * cpsi) / norm, -1.0), 1.0))
+    theta = np.arctan2(fx * cpsi + fy * spsi, fz)
+    return phi, theta
+
+
+@jit
+def thrust_to_attitude(f: np.ndarray, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tilt_angles` for every column of ``f`` (3, N) at yaws ``psi`` (N,)."""
+    n = f.shape[1]
+    phi = np.empty(n)
+    theta = np.empty(n)
+    for i in range(n):
+        phi[i], theta[i] = tilt_angles(f[0, i], f[1, i], f[2, i], psi[i])
     return phi, theta
 
 
@@ -165,62 +168,60 @@ def position_law(
 
     ``p, v`` are positions and velocities, ``eta`` the Euler angles, ``pd, vd, ad`` the desired
     positions, velocities and accelerations (target plus offsets), ``a`` the adjacency (N, N).
+    The per-vehicle loop is compiled: the whole step allocates only its outputs.
     """
-    k1 = params.k1.reshape(3, 1)
-    k2 = params.k2.reshape(3, 1)
-    e1 = p - pd  # Eq. 6
-    e1_dot = v - vd  # Eq. 10: e_2 - k_1 e_1
+    n = p.shape[1]
     rd = params.readings
-    c, cd = coupling(p, v, pd, vd, a, rd.eq11_absolute and params.variant == PAPER)
-    phi, theta, psi = eta[0], eta[1], eta[2]
-    if params.variant == IMPROVED:
-        xi = (1.0 + k1) * e1 + c  # the position part of e_hat (Eq. 12)
-        xi_dot = (1.0 + k1) * e1_dot + cd
-        f = np.empty_like(xi)
-        fp = np.empty_like(xi)
-        for k in range(
-            3
-        ):  # xi ~ c e with c = 1 + k1, so xi0 = accel_limit / c brakes at the budget
-            f[k], fp[k] = sqrt_surface(xi[k], params.accel_limit / (1.0 + params.k1[k]))
-        s = e1_dot + f
-        sw = np.clip(s / max(params.boundary, 1e-9), -1.0, 1.0)
-        acc = ad - fp * xi_dot - params.reaching_gain * s - k2 * sw
-        acc = limit_acceleration(acc, params)
-        thrust_vec = acc.copy()
-        thrust_vec[2] = acc[2] + params.g
-        u1 = params.m * np.sqrt(thrust_vec[0] ** 2 + thrust_vec[1] ** 2 + thrust_vec[2] ** 2)
-        phi_d, theta_d = thrust_to_attitude(thrust_vec, psi)
-    else:
-        e2 = e1_dot + k1 * e1  # Eqs. 7, 9
-        e_hat = e2 + e1 + c  # Eq. 12
-        sw = np.sign(e_hat)
-        if rd.eq18_sgn_of_e_dot:
-            sw[0] = np.sign(e1_dot[0])
-            sw[1] = np.sign(e1_dot[1])
-        # Eq. 13 (and 18-19): -e1_dot + z_d2_dot - k2 sgn - sum a e_d_dot, z_d2_dot = ad - k1 e1_dot
-        acc = -e1_dot + (ad - k1 * e1_dot) - k2 * sw - cd
-        cc = np.maximum(np.cos(phi) * np.cos(theta), 1e-3)
-        u1 = params.m * (acc[2] + params.g) / cc
-        safe_u1 = np.where(np.abs(u1) < 1e-9, 1e-9, u1)
-        if rd.eq22_velocity_error:
-            uex = (vd[0] - v[0]) * params.m / safe_u1  # Eq. 22
-            uey = (vd[1] - v[1]) * params.m / safe_u1  # Eq. 23
+    improved = params.variant == IMPROVED
+    c, cd = coupling(p, v, pd, vd, a, rd.eq11_absolute and not improved)
+    acc = np.empty((3, n))
+    u1 = np.empty(n)
+    eta_d = np.empty((3, n))
+    for i in range(n):
+        phi, theta, psi = eta[0, i], eta[1, i], eta[2, i]
+        for k in range(3):
+            e1 = p[k, i] - pd[k, i]  # Eq. 6
+            e1_dot = v[k, i] - vd[k, i]  # Eq. 10: e_2 - k_1 e_1
+            k1, k2 = params.k1[k], params.k2[k]
+            if improved:
+                xi = (1.0 + k1) * e1 + c[k, i]  # the position part of e_hat (Eq. 12)
+                xi_dot = (1.0 + k1) * e1_dot + cd[k, i]
+                # xi ~ (1 + k1) e, so xi0 = budget / (1 + k1) brakes at the acceleration budget
+                f, fp = sqrt_surface(xi, params.accel_limit / (1.0 + k1))
+                s = e1_dot + f
+                sat = min(max(s / max(params.boundary, 1e-9), -1.0), 1.0)
+                acc[k, i] = ad[k, i] - fp * xi_dot - params.reaching_gain * s - k2 * sat
+            else:
+                e_hat = e1_dot + k1 * e1 + e1 + c[k, i]  # Eq. 12 with Eqs. 7, 9
+                sw = np.sign(e1_dot) if rd.eq18_sgn_of_e_dot and k < 2 else np.sign(e_hat)
+                # Eqs. 13, 18, 19: -e1_dot + x_d2_dot - k2 sgn - sum a e_d_dot
+                acc[k, i] = -e1_dot + (ad[k, i] - k1 * e1_dot) - k2 * sw - cd[k, i]
+        if improved:
+            ax, ay, az = limit_acceleration(acc[0, i], acc[1, i], acc[2, i], params)
+            acc[0, i], acc[1, i], acc[2, i] = ax, ay, az
+            fz = az + params.g
+            u1[i] = params.m * np.sqrt(ax * ax + ay * ay + fz * fz)
+            phi_d, theta_d = tilt_angles(ax, ay, fz, psi)
         else:
-            uex = params.m * acc[0] / safe_u1  # U_x of Eq. 18
-            uey = params.m * acc[1] / safe_u1  # U_y of Eq. 19
-        if rd.eq21_printed:
-            phi_d = np.arcsin(np.clip(uex * np.sin(psi) - uey * np.cos(psi), -1.0, 1.0))  # Eq. 20
-            den = np.cos(phi) * np.cos(psi)
-            den = np.where(np.abs(den) < 1e-9, 1e-9, den)
-            theta_d = np.arcsin(np.clip(uex / den - np.sin(psi) * np.sin(phi) / den, -1.0, 1.0))
-        else:  # (U_x, U_y, cos(phi) cos(theta)) is the thrust direction F / U_1 of Eqs. 13, 18-19
-            b = np.empty_like(acc)
-            b[0] = uex
-            b[1] = uey
-            b[2] = cc
-            phi_d, theta_d = thrust_to_attitude(b, psi)
-    eta_d = np.empty_like(eta)
-    eta_d[0] = phi_d
-    eta_d[1] = theta_d
-    eta_d[2] = params.psi_d
+            cc = max(np.cos(phi) * np.cos(theta), 1e-3)
+            u1[i] = params.m * (acc[2, i] + params.g) / cc  # Eq. 13
+            safe_u1 = u1[i] if abs(u1[i]) > 1e-9 else 1e-9
+            if rd.eq22_velocity_error:
+                uex = (vd[0, i] - v[0, i]) * params.m / safe_u1  # Eq. 22
+                uey = (vd[1, i] - v[1, i]) * params.m / safe_u1  # Eq. 23
+            else:
+                uex = params.m * acc[0, i] / safe_u1  # U_x of Eq. 18
+                uey = params.m * acc[1, i] / safe_u1  # U_y of Eq. 19
+            if rd.eq21_printed:
+                sphi_d = uex * np.sin(psi) - uey * np.cos(psi)
+                phi_d = np.arcsin(min(max(sphi_d, -1.0), 1.0))  # Eq. 20
+                den = np.cos(phi) * np.cos(psi)
+                den = den if abs(den) > 1e-9 else 1e-9
+                sth = uex / den - np.sin(psi) * np.sin(phi) / den
+                theta_d = np.arcsin(min(max(sth, -1.0), 1.0))  # Eq. 21
+            else:  # (U_x, U_y, cos(phi) cos(theta)) is the thrust direction F / U_1
+                phi_d, theta_d = tilt_angles(uex, uey, cc, psi)
+        eta_d[0, i] = phi_d
+        eta_d[1, i] = theta_d
+        eta_d[2, i] = params.psi_d
     return acc, u1, eta_d

@@ -56,7 +56,13 @@ def switching(s: np.ndarray, boundary: float) -> np.ndarray:
 
 @jit
 def wrap(a: np.ndarray) -> np.ndarray:
-    """Angle difference wrapped to [-pi, pi)."""
+    """Angle differences wrapped to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@jit
+def wrap_angle(a: float) -> float:
+    """One angle difference wrapped to [-pi, pi)."""
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.jit import jit
-from sim.attitude import wrap
+from sim.attitude import wrap_angle
 
 
 def new_reference(eta_cmd: np.ndarray) -> np.ndarray:
@@ -31,9 +31,12 @@ def new_reference(eta_cmd: np.ndarray) -> np.ndarray:
 def difference_update(ref: np.ndarray, eta_cmd: np.ndarray, dt: float) -> np.ndarray:
     """Backward differences: rate = (cmd - previous) / dt, acceleration likewise."""
     out = np.empty_like(ref)
-    out[0] = eta_cmd
-    out[1] = wrap(eta_cmd - ref[0]) / dt
-    out[2] = (out[1] - ref[1]) / dt
+    for a in range(3):
+        for i in range(ref.shape[2]):
+            rate = wrap_angle(eta_cmd[a, i] - ref[0, a, i]) / dt
+            out[0, a, i] = eta_cmd[a, i]
+            out[1, a, i] = rate
+            out[2, a, i] = (rate - ref[1, a, i]) / dt
     return out
 
 
@@ -43,8 +46,13 @@ def filter_update(
 ) -> np.ndarray:
     """One step of the second-order command filter (semi-implicit Euler, stable for w dt < 1)."""
     out = np.empty_like(ref)
-    acc = omega * omega * wrap(eta_cmd - ref[0]) - 2.0 * zeta * omega * ref[1]
-    out[2] = acc
-    out[1] = ref[1] + dt * acc
-    out[0] = wrap(ref[0] + dt * out[1])
+    for a in range(3):
+        for i in range(ref.shape[2]):
+            acc = (
+                omega * omega * wrap_angle(eta_cmd[a, i] - ref[0, a, i])
+                - 2.0 * zeta * omega * ref[1, a, i]
+            )
+            out[2, a, i] = acc
+            out[1, a, i] = ref[1, a, i] + dt * acc
+            out[0, a, i] = wrap_angle(ref[0, a, i] + dt * out[1, a, i])
     return out

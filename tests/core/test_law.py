@@ -102,6 +102,6 @@ def test_improved_law_respects_tilt_and_thrust_limits():
 
 def test_sqrt_surface_is_continuous_and_monotone():
     xi = np.linspace(-20, 20, 4001)
-    f, fp = law.sqrt_surface(xi, 1.5)
+    f, fp = np.array([law.sqrt_surface(x, 1.5) for x in xi]).T
     assert np.all(np.diff(f) > 0)
     np.testing.assert_allclose(np.gradient(f, xi)[1:-1], fp[1:-1], rtol=2e-2)
