@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import contextlib
 import os
-import resource
 import socket
 import sys
 import time
+import tracemalloc
 
 # Run as a script, bench/ would shadow the packages with its own gcs.py: keep the repo's.
 if __package__ in (None, "") and sys.path and sys.path[0] == os.path.dirname(__file__):
@@ -48,9 +48,9 @@ def _fleet(n: int, trimmed: bool) -> Fleet:
     if trimmed:
         for face in fleet.faces:
             for msgid in list(face._interval):
-                face._set_interval(0.0, msgid, -1)
+                face.set_message_interval(0.0, msgid, -1)
             for msgid, period in TRIMMED.items():
-                face._set_interval(0.0, msgid, period * 1e6)
+                face.set_message_interval(0.0, msgid, period * 1e6)
     return fleet
 
 
@@ -89,16 +89,17 @@ def max_realtime_vehicles(trimmed: bool, start: int) -> int:
 
 
 def memory_per_vehicle_kib() -> float:
-    def rss_kib() -> float:
-        with open("/proc/self/statm") as f:
-            return int(f.read().split()[1]) * resource.getpagesize() / 1024
-
+    """Python + numpy allocations (tracemalloc) per vehicle, from a 1- and a 201-vehicle fleet."""
+    tracemalloc.start()
     small = _fleet(1, False)
-    before = rss_kib()
+    small.tick()
+    one = tracemalloc.get_traced_memory()[0]
     big = _fleet(201, False)
-    after = rss_kib()
+    big.tick()
+    both = tracemalloc.get_traced_memory()[0]
+    tracemalloc.stop()
     del small, big
-    return (after - before) / 200
+    return (both - 2 * one) / 200 / 1024  # (201-fleet minus a 1-fleet) / 200
 
 
 def main() -> None:

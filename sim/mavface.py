@@ -157,7 +157,7 @@ class MavFace:
         self._next_due = min(self._due.values(), default=math.inf)
         return self._flush()
 
-    def _set_interval(self, t: float, msgid: int, interval_us: float) -> AckResult:
+    def set_message_interval(self, t: float, msgid: int, interval_us: float) -> AckResult:
         """SET_MESSAGE_INTERVAL: -1 stops, 0 restores PX4's default, else the period in µs."""
         if msgid in KNOWN_UNENCODABLE:
             return AckResult.ACCEPTED
@@ -212,7 +212,8 @@ class MavFace:
         if command == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return self._request_message(t, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION), []
         if command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(t, _int(p[0]), p[1] if math.isfinite(p[1]) else 0.0), []
+            interval = p[1] if math.isfinite(p[1]) else 0.0
+            return self.set_message_interval(t, _int(p[0]), interval), []
         if command == mav.MAV_CMD_GET_MESSAGE_INTERVAL:
             msgid = _int(p[0])
             period = self._interval.get(msgid)

@@ -1,0 +1,181 @@
+"""The emulated autopilot and physics without sockets: the fleet driven tick by tick.
+
+Each test checks one measured PX4 behaviour (FACTS.md): acceleration setpoints as a pure
+feed-forward command, hover at MPC_THR_HOVER, tilt / thrust limits, PX4's setpoint rejections,
+arming rules, own local frames per vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from gcs import px4
+from gcs.px4 import AckResult, LandedState, Px4Mode
+from sim.fleet import Fleet, FleetOptions
+
+NAN3 = np.full(3, np.nan)
+ACCEL_ONLY = px4.TYPEMASK_ACCEL_ONLY  # 2111
+
+
+def _fleet(n: int = 1) -> Fleet:
+    positions = np.zeros((n, 3))
+    positions[:, 0] = 5.0 * np.arange(n)
+    fleet = Fleet(positions, list(range(1, n + 1)), FleetOptions(), time.time())
+    for face in fleet.faces:  # no streams: these tests read the fleet directly, and run faster
+        for msgid in list(face._interval):
+            face.set_message_interval(0.0, msgid, -1)
+    return fleet
+
+
+def _run(f: Fleet, seconds: float, each=None) -> None:
+    for _ in range(round(seconds / f.options.control_dt)):
+        if each is not None:
+            each()
+        f.tick()
+
+
+def _ready_offboard(f: Fleet, setpoint) -> None:
+    """Boot, OFFBOARD with a setpoint stream, armed."""
+    ap = f.autopilots[0]
+    _run(f, px4.BOOT_UNTIL_READY_S + 0.1)
+    assert ap.set_mode(f.t, 6, 0)[0] == AckResult.ACCEPTED
+    _run(f, 0.2, setpoint)
+    assert ap.arm(f.t, True)[0] == AckResult.ACCEPTED
+
+
+def _sp(f: Fleet, mask: int, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), frame=1):
+    return f.autopilots[0].position_target(
+        f.t, frame, mask, np.array(pos, float), np.array(vel, float), np.array(acc, float), 0.0, 0.0
+    )
+
+
+def _climb(f: Fleet, z: float = -3.0) -> None:
+    def hold() -> None:
+        _sp(f, 3576, pos=(0, 0, z))
+
+    _ready_offboard(f, hold)
+    _run(f, 8.0, hold)
+    assert f.tel.pos[0][2] == pytest.approx(z, abs=0.2)
+
+
+def test_acceleration_setpoint_is_pure_feed_forward() -> None:
+    f = _fleet()
+    _climb(f)
+    ap = f.autopilots[0]
+    z0 = f.tel.pos[0][2]
+    # +1 m/s^2 north for 1 s, vertical acceleration 0: no position / velocity loop fights it.
+    _run(f, 1.0, lambda: _sp(f, ACCEL_ONLY, acc=(1.0, 0.0, 0.0)))
+    mask, _p, _v, a, _y = ap.position_target_echo()
+    assert mask == 63 and a[0] == 1.0  # PX4's echo: type_mask 63, acceleration as sent
+    v_after_pulse = f.tel.vel[0][0]
+    assert 0.6 < v_after_pulse < 1.1
+    _run(f, 3.0, lambda: _sp(f, ACCEL_ONLY))
+    # a = 0: it coasts (no drag in Eq. 4), nothing pulls it back to the old position.
+    assert f.tel.vel[0][0] == pytest.approx(v_after_pulse, abs=0.15)
+    assert f.tel.pos[0][0] > 2.0
+    assert abs(f.tel.pos[0][2] - z0) < 0.5
+
+
+def test_hover_thrust_holds_altitude() -> None:
+    f = _fleet()
+    _climb(f)
+    z0 = f.tel.pos[0][2]
+    q = [1.0, 0.0, 0.0, 0.0]
+    ap = f.autopilots[0]
+    _run(f, 5.0, lambda: ap.attitude_target(f.t, 7, np.array(q), 0.5, 0.0))
+    assert abs(f.tel.pos[0][2] - z0) < 0.3  # thrust 0.5 = MPC_THR_HOVER = weight
+    assert abs(f.tel.vel[0][2]) < 0.1
+    # ATTITUDE_TARGET echoes the thrust sent, as PX4 does.
+    assert f.faces[0]._attitude_target(f.t).thrust == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(
+    ("acc", "tilt_deg", "thrust"),
+    [
+        ((30.0, 0.0, 0.0), 45.0, 0.707),
+        ((0.0, 0.0, -30.0), 0.0, 1.0),
+        ((-30.0, 0.0, -30.0), 17.5, 1.0),
+    ],
+)
+def test_tilt_and_thrust_limits(acc, tilt_deg, thrust) -> None:
+    f = _fleet()
+    _climb(f, -10.0)
+    _run(f, 0.5, lambda: _sp(f, ACCEL_ONLY, acc=acc))
+    roll, pitch, _ = f.tel.euler[0]
+    tilt = math.degrees(math.acos(math.cos(roll) * math.cos(pitch)))
+    assert tilt == pytest.approx(tilt_deg, abs=1.5)
+    assert f.faces[0].target_thrust == pytest.approx(thrust, abs=0.02)
+
+
+def test_px4_rejections_of_position_targets() -> None:
+    f = _fleet()
+    texts = _sp(f, 3576, frame=7)  # MAV_FRAME_LOCAL_OFFSET_NED
+    assert texts[0].text == "SET_POSITION_TARGET_LOCAL_NED coordinate frame 7 unsupported\t"
+    assert _sp(f, ACCEL_ONLY | px4.TYPEMASK_FORCE_SET)[0].text == px4.TEXT_OFFBOARD_FORCE
+    assert _sp(f, 511)[0].text == px4.TEXT_OFFBOARD_INVALID  # everything ignored
+    assert not f.autopilots[0].offboard_signal(f.t)  # none of them counts as a setpoint
+
+
+def test_body_ned_velocity_is_rotated_by_yaw() -> None:
+    f = _fleet()
+    ap = f.autopilots[0]
+    _run(f, px4.BOOT_UNTIL_READY_S + 0.1)
+    ap.set_mode(f.t, 6, 0)
+    ap._kin = ap._kin._replace(yaw=math.pi / 2)  # facing east
+    _sp(f, px4.TYPEMASK_VELOCITY_ONLY, vel=(1.0, 0.0, 0.0), frame=px4.MAV_FRAME_BODY_NED)
+    sp = ap._setpoint
+    assert sp is not None and sp.vel == pytest.approx([0.0, 1.0, 0.0], abs=1e-9)
+
+
+def test_arming_rules() -> None:
+    f = _fleet()
+    ap = f.autopilots[0]
+    result, texts = ap.arm(f.t, True)  # booting
+    assert result == AckResult.TEMPORARILY_REJECTED and texts[0].text == px4.TEXT_ARMING_DENIED
+    _run(f, px4.BOOT_UNTIL_READY_S + 0.1)
+    ap.set_mode(f.t, 6, 0)
+    assert ap.heartbeat(f.t) == (0x01, Px4Mode.OFFBOARD, 0)
+    assert ap.arm(f.t, True)[0] == AckResult.TEMPORARILY_REJECTED  # OFFBOARD, no setpoints
+    _sp(f, 3576, pos=(0, 0, -2))
+    assert ap.heartbeat(f.t) == (0x11, Px4Mode.OFFBOARD, 3)
+    ap.set_mode(f.t, 4, 3)
+    assert ap.arm(f.t, True)[0] == AckResult.ACCEPTED
+    assert ap.heartbeat(f.t) == (0x9D, Px4Mode.AUTO_LOITER, 4)
+    # Armed on the ground and never taking off: PX4's preflight auto-disarm.
+    _run(f, px4.PARAM_DEFAULTS["COM_DISARM_PRFLT"][1] + 0.5)
+    assert not ap.armed
+
+
+def test_takeoff_land_and_auto_disarm() -> None:
+    f = _fleet()
+    ap = f.autopilots[0]
+    _run(f, px4.BOOT_UNTIL_READY_S + 0.1)
+    ap.arm(f.t, True)
+    assert ap.takeoff(f.t, math.nan)[1][0].text == "Using default takeoff altitude: 2.5 m\t"
+    _run(f, 1.5)
+    assert ap.landed in (LandedState.TAKEOFF, LandedState.IN_AIR)
+    _run(f, 8.0)
+    assert ap.mode == Px4Mode.AUTO_LOITER and ap.landed == LandedState.IN_AIR
+    assert f.tel.pos[0][2] == pytest.approx(-2.5, abs=0.25)
+    assert ap.arm(f.t, False)[0] == AckResult.TEMPORARILY_REJECTED  # not landed
+    ap.land(f.t)
+    assert ap.landed == LandedState.LANDING
+    _run(f, 15.0)
+    assert not ap.armed and ap.landed == LandedState.ON_GROUND
+    assert ap.mode == Px4Mode.AUTO_LOITER  # the mode before NAV_LAND
+
+
+def test_each_vehicle_has_its_own_local_frame_and_home() -> None:
+    f = _fleet(3)
+    _run(f, 0.5)
+    assert np.abs(f.tel.pos[:, :2]).max() < 1e-9  # all report x = y = 0 at rest
+    homes = [face.home for face in f.faces]
+    assert homes[0][:2] == pytest.approx(px4.DEFAULT_HOME[:2])
+    # 5 m apart eastwards: longitude steps of 5 m at this latitude.
+    m_per_deg = 6371000.0 * math.radians(1.0) * math.cos(math.radians(px4.DEFAULT_HOME[0]))
+    assert (homes[1][1] - homes[0][1]) * m_per_deg == pytest.approx(5.0, abs=0.01)
+    assert f.tel.lon[2] == pytest.approx(homes[2][1], abs=1e-9)
