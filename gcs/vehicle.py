@@ -40,6 +40,17 @@ Message = mavlink.MAVLink_message
 Level = Literal["info", "warning", "error"]
 
 HOVER_PARAM = "MPC_THR_HOVER"
+# Streams the GCS turns off on its link (SET_MESSAGE_INTERVAL -1, honoured per link by PX4):
+# every default stream above 1 Hz that the formation does not read. At 50 Hz for a swarm they
+# would be most of the traffic (ATTITUDE_QUATERNION, HIGHRES_IMU, ODOMETRY, ...).
+KEPT_STREAMS = {"SYS_STATUS", "EXTENDED_SYS_STATE", "GLOBAL_POSITION_INT"}
+TRIMMED_STREAMS = tuple(
+    name
+    for name, rate in px4.DEFAULT_STREAM_RATES_HZ.items()
+    if rate > 1.0 and name not in KEPT_STREAMS and name not in px4.CONTROL_STREAM_RATES_HZ
+)
+# GLOBAL_POSITION_INT is only an origin fallback: 1 Hz is plenty.
+SLOW_STREAMS_HZ = {"GLOBAL_POSITION_INT": 1.0}
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 
 
@@ -255,16 +266,17 @@ class Vehicle:
             self._note("info", "state fresh again")
 
     def _on_connect(self, now: float) -> None:
-        """What the GCS asks of a newly heard PX4: the control streams, origin, hover thrust."""
-        for name, rate in px4.CONTROL_STREAM_RATES_HZ.items():
-            msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
-            self.command(
-                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                now,
-                f"{name} at {rate:g} Hz",
-                msg_id,
-                1e6 / rate,
-            )
+        """What the GCS asks of a newly heard PX4: the control streams (and no others it does
+        not read), the origin, and (in :meth:`poll`) the hover thrust."""
+        rates = {**px4.CONTROL_STREAM_RATES_HZ, **SLOW_STREAMS_HZ}
+        rates |= {name: 0.0 for name in TRIMMED_STREAMS}
+        for name, rate in rates.items():
+            msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+            if msg_id is None:
+                continue
+            interval = 1e6 / rate if rate > 0 else -1.0  # -1: off (PX4: 0 Hz)
+            label = f"{name} at {rate:g} Hz" if rate > 0 else f"{name} off"
+            self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, now, label, msg_id, interval)
         for name in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN"):
             msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
             self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, now, f"request {name}", msg_id)

@@ -45,6 +45,9 @@ def test_first_heartbeat_asks_for_streams_origin_and_hover() -> None:
     cmds = [(m.command, m.param1, m.param2) for m in out if m.get_type() == "COMMAND_LONG"]
     assert (511, 32, 20000.0) in cmds and (511, 30, 20000.0) in cmds  # 50 Hz LPN, ATTITUDE
     assert (512, 242, 0.0) in cmds and (512, 49, 0.0) in cmds  # HOME_POSITION, GPS_GLOBAL_ORIGIN
+    assert (511, 31, -1.0) in cmds and (511, 105, -1.0) in cmds  # unread 50 Hz streams off
+    assert (511, 33, 1e6) in cmds  # GLOBAL_POSITION_INT down to 1 Hz
+    assert not any(c[0] == 511 and c[1] in (0, 1, 245) for c in cmds)  # HEARTBEAT, SYS_STATUS
     reads = [m for m in out if m.get_type() == "PARAM_REQUEST_READ"]
     assert reads[0].param_id == "MPC_THR_HOVER" and reads[0].target_system == 1
     assert "AUTO.LOITER" in notices[0].text and not v.armed
