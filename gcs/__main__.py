@@ -88,6 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="GCS clock rate for an emulator run at --speed F (default 1: real time)",
     )
+    fly.add_argument(
+        "--clock",
+        choices=("wall", "vehicle"),
+        default="wall",
+        help="wall (default; real vehicles) or vehicle: follow the time_boot_ms of an emulator "
+        "that runs all its vehicles on one clock",
+    )
     _add_flight_options(fly)
 
     demo = sub.add_parser("demo", help="start the bundled emulator and fly a mission against it")
@@ -108,7 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _options(args: argparse.Namespace, mission: Mission, time_scale: float) -> Options:
+def _options(
+    args: argparse.Namespace, mission: Mission, time_scale: float, vehicle_clock: bool
+) -> Options:
     key = load_signing_key(args.signing_key) if args.signing_key else None
     urls = list(getattr(args, "connect", None) or [])
     for url in urls:
@@ -122,6 +131,7 @@ def _options(args: argparse.Namespace, mission: Mission, time_scale: float) -> O
         arm=not args.no_arm,
         signing_key=key,
         time_scale=time_scale,
+        vehicle_clock=vehicle_clock,
         live=not args.no_status,
     )
 
@@ -185,9 +195,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     console = Console(stderr=True)
     try:
         mission = load_mission(args.mission).with_law(args.law)
-        scale = args.speed if args.cmd == "demo" else args.time_scale
-        options = _options(args, mission, scale)
-        if args.cmd == "demo":
+        demo = args.cmd == "demo"
+        scale = args.speed if demo else args.time_scale
+        # The bundled emulator runs every vehicle on one clock: follow it, even when it lags.
+        options = _options(args, mission, scale, demo or args.clock == "vehicle")
+        if demo:
             coro = _demo(mission, args.mission, options, args.speed, args.sim_arg, console)
         else:
             coro = _fly(mission, options, console)

@@ -57,6 +57,8 @@ GOTO_KP = 1.0
 GOTO_KD = 2.0
 GOTO_ACCEL_MAX = 3.0
 ARM_RETRY_S = 0.5
+# How long a vehicle whose state went stale is still sent a brake setpoint (state age, s).
+BLIND_BRAKE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -118,6 +120,7 @@ class Sequence:
     _close: bool = False
     _arm_tried: dict[int, float] = field(default_factory=dict)
     _land_sent: dict[int, float] = field(default_factory=dict)
+    _outside: set[int] = field(default_factory=set)
 
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:
@@ -385,14 +388,18 @@ class Sequence:
             self._enter(Phase.FAILED, now)
 
     # ------------------------------------------------------------------ sending
-    def _commandable(self, state: FleetState) -> np.ndarray:
-        """Commanded vehicles with a fresh state: the ones in the graph this tick.
+    @staticmethod
+    def _state_age(vehicle: Vehicle | None, now: float) -> float:
+        if vehicle is None or vehicle.position_at is None or vehicle.attitude_at is None:
+            return np.inf
+        return now - min(vehicle.position_at, vehicle.attitude_at)
 
-        A stale vehicle gets no setpoints: flying it blind is worse than PX4's own offboard-loss
-        failsafe, which takes over after COM_OF_LOSS_T.
-        """
-        commanded = np.array([v is not None and v.commanded for v in self.fleet.slots])
-        return commanded & state.fresh
+    def _commanded(self) -> np.ndarray:
+        return np.array([v is not None and v.commanded for v in self.fleet.slots])
+
+    def _commandable(self, state: FleetState) -> np.ndarray:
+        """Commanded vehicles with a fresh state: the ones in the graph this tick."""
+        return self._commanded() & state.fresh
 
     def _safe_send(
         self,
@@ -415,8 +422,23 @@ class Sequence:
                 if close
                 else "separation restored"
             )
-        for k in np.flatnonzero(safe.outside_fence & active):
+        outside = set(np.flatnonzero(safe.outside_fence & active).tolist())
+        for k in sorted(outside - self._outside):
             self._say(f"GEOFENCE: slot {k} outside the box, pulling it back")
+        for k in sorted(self._outside - outside):
+            self._say(f"GEOFENCE: slot {k} back inside the box")
+        self._outside = outside
+        # A commanded vehicle whose state just went stale is out of the graph but not dropped at
+        # once: for BLIND_BRAKE_S it brakes on its last known velocity (a = -k_d v), which rides
+        # out a short telemetry gap. Then it gets nothing, and PX4's own offboard-loss failsafe
+        # takes it COM_OF_LOSS_T later: flying it blind any longer is worse.
+        blind = self._commanded() & ~state.fresh & np.isfinite(state.v).all(axis=0)
+        blind &= np.array([self._state_age(v, now) <= BLIND_BRAKE_S for v in self.fleet.slots])
+        limited = safe.accel.copy()
+        limited[:, blind] = setpoints.limit_thrust_vector(
+            -setpoints.BRAKE_KD * v[:, blind], self.g, self.limits
+        )
+        active = active | blind
         if cmd is not None:
             use_law = ~safe.changed
             attitude = np.where(use_law, cmd.attitude, np.nan)
@@ -425,12 +447,14 @@ class Sequence:
         else:
             attitude, thrust = None, None
             psi = np.where(np.isfinite(state.eta[2]), state.eta[2], 0.0)
-        inv_att, inv_thrust = setpoints.accel_to_attitude(safe.accel, psi, self.mass, self.g)
+        if attitude is not None and thrust is not None:
+            attitude[:, blind], thrust[blind] = np.nan, np.nan
+        inv_att, inv_thrust = setpoints.accel_to_attitude(limited, psi, self.mass, self.g)
         if attitude is not None and thrust is not None:
             inv_att = np.where(np.isfinite(attitude), attitude, inv_att)
             inv_thrust = np.where(np.isfinite(thrust), thrust, inv_thrust)
-        sent = self._send(now, safe.accel, v, inv_att, inv_thrust, active)
-        return safe.accel, sent
+        sent = self._send(now, limited, v, inv_att, inv_thrust, active)
+        return limited, sent
 
     def _send(
         self,

@@ -11,7 +11,8 @@ GPS_GLOBAL_ORIGIN, and for MPC_THR_HOVER. The GCS sends its own HEARTBEAT at 1 H
 MAVSDK do.
 
 ``time_scale`` runs the GCS clock faster than the wall clock, for an emulator running at
-``--speed`` F: every rate, timeout and the formation clock are then in the emulator's time.
+``--speed`` F; ``vehicle_clock`` follows the emulator's own clock instead (:mod:`gcs.clock`).
+Every rate, timeout and the formation clock are then in the emulator's time.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from rich.console import Console
 from rich.live import Live
 
 from gcs import px4
+from gcs.clock import VehicleClock, WallClock
 from gcs.fleet import Fleet
 from gcs.formation import Formation
 from gcs.link import Addr, Link, Message, Tlog, parse_url
@@ -47,21 +49,6 @@ def default_urls(n: int) -> list[str]:
     return [f"udpin://127.0.0.1:{port}" for port in ports]
 
 
-class Clock:
-    """GCS time: monotonic seconds since start, times ``scale``."""
-
-    def __init__(self, scale: float = 1.0) -> None:
-        self.scale = scale
-        self.t0 = time.monotonic()
-
-    def now(self) -> float:
-        return (time.monotonic() - self.t0) * self.scale
-
-    def wall(self, t: float) -> float:
-        """The monotonic wall time at which GCS time ``t`` arrives."""
-        return self.t0 + t / self.scale
-
-
 @dataclass
 class Options:
     """Everything ``python -m gcs fly`` decides."""
@@ -73,6 +60,7 @@ class Options:
     arm: bool = True
     signing_key: bytes | None = None
     time_scale: float = 1.0
+    vehicle_clock: bool = False
     live: bool = True
 
 
@@ -83,7 +71,11 @@ class Station:
         self.mission = mission
         self.options = options
         self.console = console or Console(stderr=True)
-        self.clock = Clock(options.time_scale)
+        self.clock: WallClock | VehicleClock = (
+            VehicleClock(options.time_scale)
+            if options.vehicle_clock
+            else WallClock(options.time_scale)
+        )
         n = mission.n
         assign = mission.gcs.assign
         self.fleet = Fleet(
@@ -126,6 +118,7 @@ class Station:
             self.foreign += 1
             return
         self.routes[sysid] = (link, addr)
+        self.clock.observe(msg)
         vehicle.handle(msg, self.clock.now())
         self._flush()
 
@@ -218,10 +211,7 @@ class Station:
         k = 0
         with live if show else contextlib.nullcontext():
             while not self._stop.is_set() and not self.sequence.finished:
-                deadline = k * period
-                wall = self.clock.wall(deadline)
-                await asyncio.sleep(max(0.0, wall - time.monotonic()))
-                jitter_ms = (time.monotonic() - wall) * 1000.0
+                jitter_ms = await self.clock.wait_until(k * period)
                 now = self.clock.now()
                 if now >= next_heartbeat:
                     next_heartbeat = now + HEARTBEAT_PERIOD_S

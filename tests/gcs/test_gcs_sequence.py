@@ -179,7 +179,12 @@ def test_stale_vehicle_leaves_the_graph_and_fails_safe() -> None:
     flight.run(silence)
     vehicle = flight.fleet.slots[3]
     assert vehicle is not None and vehicle.stale and vehicle.stale_events == 1
-    # No setpoints to a vehicle we cannot see: PX4's offboard-loss failsafe takes it (POSCTL).
+    # Blind, it brakes on its last velocity for a moment (state age <= 1 s: 0.5 s past stale),
+    # then gets nothing: PX4's offboard-loss failsafe takes it (POSCTL).
+    blind = [
+        t.now for t in flight.ticks if t.phase == Phase.FORMATION and t.sent[3] and not t.active[3]
+    ]
+    assert blind and 0.4 <= blind[-1] - blind[0] <= 0.55
     assert vehicle.released and flight.doubles[3].mode == px4.Px4Mode.POSCTL
     assert flight.seq.phase == Phase.DONE
     assert np.all(flight.formation_errors()[:3] < 0.10)
