@@ -77,7 +77,7 @@ def study(args: argparse.Namespace, console: Console) -> int:
     try:
         missions = [m for path in _missions(args.missions) for m in _variants(path, args)]
     except MissionError as exc:
-        console.print(f"[red]{exc}", highlight=False)
+        console.print(str(exc), style="red", markup=False, highlight=False)
         return 2
     if not missions:
         console.print(f"[red]no mission files found in {MISSIONS_DIR}")
