@@ -28,8 +28,12 @@ Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
 
 
-def decode(parser: mav.MAVLink, data: bytes) -> list[Any] | None:
-    """The MAVLink messages in one datagram, or None if any of it is not valid MAVLink."""
+def decode(data: bytes) -> list[Any] | None:
+    """The MAVLink messages in one datagram, or None if any of it is not valid MAVLink. Each
+    datagram is parsed on its own (PX4: one packet per datagram), so a truncated one cannot
+    corrupt the next."""
+    parser = mav.MAVLink(None)
+    parser.robust_parsing = True
     try:
         msgs = parser.parse_buffer(data)
     except Exception:  # pymavlink raises MAVError and assorted struct errors on bad input
@@ -47,15 +51,13 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.indices = indices
         self.remote = default_remote
         self.transport: asyncio.DatagramTransport | None = None
-        self.parser = mav.MAVLink(None)
-        self.parser.robust_parsing = True
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.link.stats["rx"] += 1
-        msgs = decode(self.parser, data)
+        msgs = decode(data)
         if msgs is None:
             self.link.stats["malformed"] += 1
             return

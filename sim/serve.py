@@ -145,7 +145,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int]]:
     if args.mission is not None:
         mission = load_mission(args.mission)
-        return mission.initial_positions, list(mission.sysids)
+        return mission.initial_positions, mission.sysids()
     if args.vehicles < 1:
         raise ValueError("--vehicles must be at least 1")
     n = args.vehicles

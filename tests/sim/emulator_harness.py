@@ -54,6 +54,7 @@ class GroundStation(asyncio.DatagramProtocol):
     sysid: int = 255
     compid: int = 190
     log: list[Received] = field(default_factory=list)
+    by_type: dict[str, list[Received]] = field(default_factory=dict)
     clock: float = -1.0  # emulator time of the newest timestamped message
     malformed: int = 0
 
@@ -64,18 +65,23 @@ class GroundStation(asyncio.DatagramProtocol):
         self._changed = asyncio.Event()
         self.transport: asyncio.DatagramTransport | None = None
         self.remote: tuple[str, int] | None = None
+        self.last_addr: tuple[str, int] | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.last_addr = addr
         for msg in self._parser.parse_buffer(data) or []:
             if msg.get_type() == "BAD_DATA":
                 self.malformed += 1
                 continue
-            if msg.get_type() == "ATTITUDE":
+            kind = msg.get_type()
+            if kind == "ATTITUDE":
                 self.clock = msg.time_boot_ms / 1000.0
-            self.log.append(Received(self.clock, msg))
+            r = Received(self.clock, msg)
+            self.log.append(r)
+            self.by_type.setdefault(kind, []).append(r)
         self._changed.set()
 
     def send(self, msg: Any, to: tuple[str, int] | None = None) -> None:
@@ -114,7 +120,7 @@ class GroundStation(asyncio.DatagramProtocol):
         )
 
     def of_type(self, kind: str, since: float = -1.0) -> list[Received]:
-        return [r for r in self.log if r.msg.get_type() == kind and r.t >= since]
+        return [r for r in self.by_type.get(kind, []) if r.t >= since]
 
 
 async def open_gcs(port: int, remote_port: int) -> GroundStation:
