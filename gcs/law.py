@@ -74,17 +74,20 @@ def coupling(
         e = p - pd
         ed = v - vd
         for i in range(n):
-            d = 0.0
-            for j in range(n):
-                d += a[i, j]
-            for k in range(3):
-                s = 0.0
-                sd = 0.0
-                for j in range(n):
-                    s += a[i, j] * e[k, j]
-                    sd += a[i, j] * ed[k, j]
-                c[k, i] = d * e[k, i] - s
-                cd[k, i] = d * ed[k, i] - sd
+            d = sx = sy = sz = sdx = sdy = sdz = 0.0
+            for j in range(n):  # one pass over row i of A
+                aij = a[i, j]
+                d += aij
+                sx += aij * e[0, j]
+                sy += aij * e[1, j]
+                sz += aij * e[2, j]
+                sdx += aij * ed[0, j]
+                sdy += aij * ed[1, j]
+                sdz += aij * ed[2, j]
+            c[0, i], c[1, i], c[2, i] = d * e[0, i] - sx, d * e[1, i] - sy, d * e[2, i] - sz
+            cd[0, i] = d * ed[0, i] - sdx
+            cd[1, i] = d * ed[1, i] - sdy
+            cd[2, i] = d * ed[2, i] - sdz
         return c, cd
     for i in range(n):
         for j in range(n):
