@@ -323,9 +323,37 @@ class Mission(_Strict):
                 f"at the formation's own distances, the edges within "
                 f"R = {self.graph.range_m} m have no directed spanning tree",
             )
+        self._check_geometry()
         if self.run.step_s > self.run.duration_s:
             raise _KeyError("run.step_s", "expected a step shorter than run.duration_s")
         return self
+
+    def _check_geometry(self) -> None:
+        """Initial positions inside the geofence; no two desired or initial positions closer
+        than the separation limit (the law has no collision avoidance)."""
+        lo, hi = np.array(self.limits.geofence_min_m), np.array(self.limits.geofence_max_m)
+        for k, pos in enumerate(self.initial_positions):
+            if np.any(pos < lo) or np.any(pos > hi):
+                raise _KeyError(
+                    f"initial.positions_m[{k}]",
+                    f"{pos.tolist()} is outside the geofence {lo.tolist()} .. {hi.tolist()} "
+                    f"(limits.geofence_min_m, limits.geofence_max_m)",
+                )
+        ids = self.formation.vehicles
+        limit = self.limits.min_separation_m
+        for key, points in (
+            ("formation.offsets_m", self.offsets()),
+            ("initial.positions_m", self.initial_positions),
+        ):
+            gaps = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+            gaps[np.diag_indices(len(ids))] = np.inf
+            i, j = np.unravel_index(np.argmin(gaps), gaps.shape)
+            if gaps[i, j] < limit:
+                raise _KeyError(
+                    key,
+                    f"vehicles {ids[i]} and {ids[j]} are {gaps[i, j]:.3g} m apart, below "
+                    f"limits.min_separation_m = {limit} m",
+                )
 
     # --- Views the core uses (arrays, ENU).
     @property
