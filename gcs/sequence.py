@@ -57,6 +57,8 @@ GOTO_KP = 1.0
 GOTO_KD = 2.0
 GOTO_ACCEL_MAX = 3.0
 ARM_RETRY_S = 0.5
+# Setpoint rate on the ground before take-off (MAVSDK streams at 20 Hz).
+IDLE_RATE_HZ = 20.0
 # How long a vehicle whose state went stale is still sent a brake setpoint (state age, s).
 BLIND_BRAKE_S = 1.0
 
@@ -121,6 +123,8 @@ class Sequence:
     _arm_tried: dict[int, float] = field(default_factory=dict)
     _land_sent: dict[int, float] = field(default_factory=dict)
     _outside: set[int] = field(default_factory=set)
+    _idle_due: float = -np.inf
+    _stream_from: float | None = None
 
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:
@@ -185,7 +189,9 @@ class Sequence:
             self._connect(now, elapsed)
         elif phase == Phase.STREAM:
             sent = self._idle_all(now, state)
-            if elapsed >= self.config.stream_s:
+            if self._stream_from is None and sent.any():
+                self._stream_from = now
+            if self._stream_from is not None and now - self._stream_from >= self.config.stream_s:
                 if not self.config.arm:
                     self._say("--no-arm: setpoint stream checked, not switching mode or arming")
                     self._enter(Phase.DONE, now)
@@ -306,7 +312,13 @@ class Sequence:
         self._enter(Phase.GOTO, now)
 
     def _idle_all(self, now: float, state: FleetState) -> np.ndarray:
+        """Ground-idle setpoints to every vehicle at IDLE_RATE_HZ (on the ground nothing needs
+        50 Hz; PX4 only wants the stream above 2 Hz to allow and keep OFFBOARD)."""
         n = self.fleet.n
+        if now < self._idle_due:
+            return np.zeros(n, dtype=bool)
+        # Due times on a fixed grid (never earlier than one period from now minus a tick).
+        self._idle_due = max(self._idle_due + 1.0 / IDLE_RATE_HZ, now)
         accel = np.tile(setpoints.ground_idle_accel(self.g)[:, None], (1, n))
         eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
         return self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))

@@ -82,7 +82,7 @@ class Vehicle:
     sysid: int
     slot: int
     stale_after_s: float = 0.5
-    command_timeout_s: float = 0.5
+    command_timeout_s: float = 1.0
     command_attempts: int = 4
     param_period_s: float = 1.0
     lost_after_s: float = 3.0

@@ -102,6 +102,9 @@ def test_full_flight_reaches_formation_and_lands() -> None:
     first_mode = next(k for k, t in enumerate(flight.ticks) if t.phase == Phase.OFFBOARD)
     streamed = [t.now for t in flight.ticks[:first_mode] if t.sent.all()]
     assert streamed and streamed[-1] - streamed[0] >= 1.0 - 1.5 / RATE
+    # ... at 20 Hz on the ground, every tick (50 Hz) once flying.
+    assert np.mean(np.diff(streamed)) == pytest.approx(0.05, abs=0.005)
+    assert all(t.sent.all() for t in formation)
 
 
 def test_connect_timeout_names_the_silent_vehicle() -> None:
