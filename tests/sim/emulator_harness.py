@@ -41,6 +41,42 @@ def free_udp_ports(count: int) -> int:
     raise RuntimeError("no free UDP ports")
 
 
+# High-rate streams the tests only count: recognised from the MAVLink 2 header without a full
+# decode, so the test process keeps up with the emulator at --speed > 1 on a loaded machine.
+SKIM = {
+    getattr(mav, f"MAVLINK_MSG_ID_{name}"): name
+    for name in (
+        "ATTITUDE",
+        "ATTITUDE_QUATERNION",
+        "GLOBAL_POSITION_INT",
+        "HIGHRES_IMU",
+        "ODOMETRY",
+        "ALTITUDE",
+        "ATTITUDE_TARGET",
+        "POSITION_TARGET_LOCAL_NED",
+        "SERVO_OUTPUT_RAW",
+        "TIMESYNC",
+        "VFR_HUD",
+        "GPS_RAW_INT",
+    )
+}
+
+
+@dataclass(frozen=True)
+class Skimmed:
+    """A counted message: its type, sender and (ATTITUDE only) time_boot_ms."""
+
+    kind: str
+    sysid: int
+    time_boot_ms: int
+
+    def get_type(self) -> str:
+        return self.kind
+
+    def get_srcSystem(self) -> int:  # pymavlink's name
+        return self.sysid
+
+
 @dataclass
 class Received:
     t: float  # emulator time (s) when it arrived
@@ -59,8 +95,6 @@ class GroundStation(asyncio.DatagramProtocol):
     malformed: int = 0
 
     def __post_init__(self) -> None:
-        self._parser = mav.MAVLink(None)
-        self._parser.robust_parsing = True
         self._packer = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._changed = asyncio.Event()
         self.transport: asyncio.DatagramTransport | None = None
@@ -72,7 +106,20 @@ class GroundStation(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.last_addr = addr
-        for msg in self._parser.parse_buffer(data) or []:
+        if len(data) >= 14 and data[0] == 0xFD:
+            kind = SKIM.get(int.from_bytes(data[7:10], "little"))
+            if kind is not None:
+                boot_ms = int.from_bytes(data[10:14], "little")  # first field of ATTITUDE
+                if kind == "ATTITUDE":
+                    self.clock = boot_ms / 1000.0
+                r = Received(self.clock, Skimmed(kind, data[5], boot_ms))
+                self.log.append(r)
+                self.by_type.setdefault(kind, []).append(r)
+                self._changed.set()
+                return
+        parser = mav.MAVLink(None)  # one packet per datagram: no state carried over
+        parser.robust_parsing = True
+        for msg in parser.parse_buffer(data) or []:
             if msg.get_type() == "BAD_DATA":
                 self.malformed += 1
                 continue

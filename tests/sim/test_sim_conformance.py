@@ -3,7 +3,7 @@
 Each fixture (tests/fixtures/px4, see its README) holds every message the capture's GCS sent, in
 PX4 boot time, and what PX4 answered. The replay sends each message when the emulator's own clock
 (ATTITUDE.time_boot_ms) reaches the same boot time, over real UDP to a real ``python -m sim
-serve`` process at ``--speed`` 4, so all timing is compared in emulator time. It must give the
+serve`` process at ``--speed`` 3, so all timing is compared in emulator time. It must give the
 same COMMAND_ACK results in the same order, PX4's HEARTBEAT states in the same order (the
 emulator may show extra short-lived states between PX4's 1 Hz samples, and its mode sequence must
 be PX4's exactly), the same landed-state sequence, PX4's STATUSTEXTs in order, and the offboard
@@ -32,7 +32,7 @@ from emulator_harness import (
 )
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "px4"
-SPEED = 4.0
+SPEED = 3.0
 SETPOINTS = ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET")
 SETTLE_S = 12.0  # emulator seconds after the capture's end for the last landing to finish
 
