@@ -272,19 +272,24 @@ class Autopilot:
             self._setpoint = Demand(DemandKind.TRAJECTORY, p, v, a, y, yr, Q_LEVEL, 0.0)
         return []
 
-    def attitude_target(
-        self, t: float, type_mask: int, q: np.ndarray, thrust: float, yaw_rate: float
-    ) -> list[Text]:
-        """SET_ATTITUDE_TARGET: attitude quaternion (FRD in NED) + normalised thrust. Non-finite
-        values are dropped like PX4; body rates are not emulated (attitude only)."""
+    def attitude_target(self, t: float, type_mask: int, q: np.ndarray, thrust: float) -> list[Text]:
+        """SET_ATTITUDE_TARGET: attitude quaternion (FRD in NED) + normalised thrust, PX4's
+        ignore bits (attitude 0x80, thrust 0x40) keep the previous value. Non-finite values are
+        dropped like PX4; body rates are not emulated (attitude only)."""
         if not (np.all(np.isfinite(q)) and math.isfinite(thrust)):
             return []
         self._offboard_signal_received(t)
         if self.mode == Px4Mode.OFFBOARD:
+            prev = self._setpoint
+            if prev is not None and prev.kind != DemandKind.ATTITUDE:
+                prev = None
             qn = np.asarray(q, float) / max(float(np.linalg.norm(q)), 1e-9)
-            self._setpoint = Demand(
-                DemandKind.ATTITUDE, NAN3, NAN3, NAN3, math.nan, math.nan, qn, thrust
-            )
+            if type_mask & 0x80:
+                qn = prev.q if prev is not None else Q_LEVEL
+            if type_mask & 0x40:
+                thrust = prev.thrust if prev is not None else 0.0
+            nan = math.nan
+            self._setpoint = Demand(DemandKind.ATTITUDE, NAN3, NAN3, NAN3, nan, nan, qn, thrust)
         return []
 
     def _offboard_signal_received(self, t: float) -> None:

@@ -13,8 +13,8 @@ controlled", exactly as PX4's trajectory_setpoint:
   collective = (a_z hover / g - hover) / cos(tilt), at least MPC_THR_MIN; vertical thrust first
   with an MPC_THR_XY_MARG horizontal margin, total at most MPC_THR_MAX; tracking anti-windup.
 
-The normalised thrust vector ``thr`` maps to physics through the hover thrust:
-|thr| = MPC_THR_HOVER is a force of m g (:func:`thrust_to_accel`).
+The normalised thrust vector ``thr`` maps to physics through the hover thrust (the fleet does
+it): |thr| = MPC_THR_HOVER is a force of m g.
 """
 
 from __future__ import annotations
@@ -140,8 +140,3 @@ def _acceleration_to_thrust(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray:
     thr[0] *= s
     thr[1] *= s
     return thr
-
-
-def thrust_to_accel(thr: np.ndarray, thr_hover: float) -> np.ndarray:
-    """Specific force (m/s^2, same frame) of a normalised thrust vector: hover thrust = 1 g."""
-    return thr * (G / thr_hover)

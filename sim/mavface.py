@@ -255,9 +255,7 @@ class MavFace:
         self._queue_texts(texts)
 
     def _on_set_attitude_target(self, t: float, msg: mav.MAVLink_message) -> None:
-        self.autopilot.attitude_target(
-            t, msg.type_mask, np.array(msg.q, dtype=float), msg.thrust, msg.body_yaw_rate
-        )
+        self.autopilot.attitude_target(t, msg.type_mask, np.array(msg.q, dtype=float), msg.thrust)
 
     def _param_value(self, name: str) -> None:
         ptype = self.params.param_type(name)

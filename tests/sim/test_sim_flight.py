@@ -86,7 +86,7 @@ def test_hover_thrust_holds_altitude() -> None:
     z0 = f.tel.pos[0][2]
     q = [1.0, 0.0, 0.0, 0.0]
     ap = f.autopilots[0]
-    _run(f, 5.0, lambda: ap.attitude_target(f.t, 7, np.array(q), 0.5, 0.0))
+    _run(f, 5.0, lambda: ap.attitude_target(f.t, 7, np.array(q), 0.5))
     assert abs(f.tel.pos[0][2] - z0) < 0.3  # thrust 0.5 = MPC_THR_HOVER = weight
     assert abs(f.tel.vel[0][2]) < 0.1
     # ATTITUDE_TARGET echoes the thrust sent, as PX4 does.
