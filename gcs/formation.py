@@ -14,6 +14,12 @@ from gcs import law, topology, trajectory
 from gcs.jit import jit
 from gcs.mission import Mission
 
+EQ22_INPUTS = {
+    "position_law": law.POSITION_LAW,
+    "velocity_error": law.DESIRED_VELOCITY_ERROR,
+    "virtual_velocity_error": law.VIRTUAL_VELOCITY_ERROR,
+}
+
 
 class Setup(NamedTuple):
     """A mission as arrays for the compiled core."""
@@ -51,7 +57,7 @@ def law_params(mission: Mission) -> law.LawParams:
         else law.Readings(
             c.readings.eq11 == "absolute",
             c.readings.eq18_19_switch == "e_dot",
-            c.readings.eq22_23_input == "velocity_error",
+            EQ22_INPUTS[c.readings.eq22_23_input],
             c.readings.eq21 == "printed",
         ),
         k1=np.array(c.k1, dtype=float),

@@ -32,12 +32,18 @@ class Readings(NamedTuple):
 
     eq11_absolute: bool  # e_d = |z_i - z_j| - delta_ij instead of the signed difference
     eq18_sgn_of_e_dot: bool  # Eqs. 18-19 switch on sgn(e_dot_x) instead of sgn(e_hat_x)
-    eq22_velocity_error: bool  # U_ex, U_ey from the velocity error instead of Eqs. 18-19
+    eq22_input: int  # U_ex, U_ey: POSITION_LAW (Eqs. 18-19), or a velocity error, see below
     eq21_printed: bool  # theta_d by Eq. 21's asin with 1/cos(psi) instead of the atan2 inversion
 
 
-RECOMMENDED = Readings(False, False, False, False)
-PRINTED = Readings(True, True, True, True)
+# Readings of Eqs. 22-23's U_ex = m (x_d_dot - x_dot) / U_1: the U_x of Eqs. 18-19 (ours), the
+# printed x_d_dot taken as the desired velocity, or as the virtual velocity x_d2 of Eq. 9.
+POSITION_LAW = 0
+DESIRED_VELOCITY_ERROR = 1
+VIRTUAL_VELOCITY_ERROR = 2
+
+RECOMMENDED = Readings(False, False, POSITION_LAW, False)
+PRINTED = Readings(True, True, DESIRED_VELOCITY_ERROR, True)
 
 
 class LawParams(NamedTuple):
@@ -134,9 +140,11 @@ def tilt_angles(fx: float, fy: float, fz: float, psi: float) -> tuple[float, flo
 
     With R = Rz(psi) Ry(theta) Rx(phi), R e3 = (c_phi s_theta c_psi + s_phi s_psi,
     c_phi s_theta s_psi - s_phi c_psi, c_phi c_theta) (the U_x, U_y of Eq. 4). Rotating f by
-    -psi gives (c_phi s_theta, -s_phi, c_phi c_theta) |f|, so phi = asin(b_x s_psi - b_y c_psi)
-    (Eq. 20 exactly) and theta = atan2(b_x c_psi + b_y s_psi, b_z): Eq. 21 without its 1/cos(psi)
-    singularity, equal to it wherever Eq. 21 is defined.
+    -psi gives (c_phi s_theta, -s_phi, c_phi c_theta) |f|, so with b = f / |f|,
+    phi = asin(b_x s_psi - b_y c_psi) and theta = atan2(b_x c_psi + b_y s_psi, b_z): Eqs. 20-21
+    for a unit thrust direction, without Eq. 21's 1/cos(psi) singularity. (The paper feeds
+    Eqs. 20-21 U_x = m a_x / U_1 with U_1 built on the current attitude, which is a unit
+    direction only at attitude equilibrium, and uses the current phi in Eq. 21.)
     """
     norm = max(np.sqrt(fx * fx + fy * fy + fz * fz), 1e-12)
     cpsi, spsi = np.cos(psi), np.sin(psi)
@@ -209,12 +217,16 @@ def position_law(
             cc = max(np.cos(phi) * np.cos(theta), 1e-3)
             u1[i] = params.m * (acc[2, i] + params.g) / cc  # Eq. 13
             safe_u1 = u1[i] if abs(u1[i]) > 1e-9 else 1e-9
-            if rd.eq22_velocity_error:
-                uex = (vd[0, i] - v[0, i]) * params.m / safe_u1  # Eq. 22
-                uey = (vd[1, i] - v[1, i]) * params.m / safe_u1  # Eq. 23
-            else:
+            if rd.eq22_input == POSITION_LAW:
                 uex = params.m * acc[0, i] / safe_u1  # U_x of Eq. 18
                 uey = params.m * acc[1, i] / safe_u1  # U_y of Eq. 19
+            else:
+                k1x, k1y = params.k1[0], params.k1[1]
+                virtual = 1.0 if rd.eq22_input == VIRTUAL_VELOCITY_ERROR else 0.0
+                vx_d = vd[0, i] - virtual * k1x * (p[0, i] - pd[0, i])  # Eq. 9 when virtual
+                vy_d = vd[1, i] - virtual * k1y * (p[1, i] - pd[1, i])
+                uex = (vx_d - v[0, i]) * params.m / safe_u1  # Eq. 22
+                uey = (vy_d - v[1, i]) * params.m / safe_u1  # Eq. 23
             if rd.eq21_printed:
                 sphi_d = uex * np.sin(psi) - uey * np.cos(psi)
                 phi_d = np.arcsin(min(max(sphi_d, -1.0), 1.0))  # Eq. 20
@@ -222,7 +234,9 @@ def position_law(
                 den = den if abs(den) > 1e-9 else 1e-9
                 sth = uex / den - np.sin(psi) * np.sin(phi) / den
                 theta_d = np.arcsin(min(max(sth, -1.0), 1.0))  # Eq. 21
-            else:  # (U_x, U_y, cos(phi) cos(theta)) is the thrust direction F / U_1
+            elif rd.eq22_input == POSITION_LAW:  # the thrust vector F of Eqs. 13, 18-19 itself
+                phi_d, theta_d = tilt_angles(acc[0, i], acc[1, i], acc[2, i] + params.g, psi)
+            else:  # (U_ex, U_ey, cos(phi) cos(theta)) stands for F / U_1
                 phi_d, theta_d = tilt_angles(uex, uey, cc, psi)
         eta_d[0, i] = phi_d
         eta_d[1, i] = theta_d

@@ -81,9 +81,10 @@ class Readings(_Strict):
     eq18_19_switch: Literal["e_hat", "e_dot"] = Field(
         "e_hat", description="Eqs. 18-19 switch on sgn(e_hat) like Eq. 13, or sgn(e_dot) as printed"
     )
-    eq22_23_input: Literal["position_law", "velocity_error"] = Field(
+    eq22_23_input: Literal["position_law", "velocity_error", "virtual_velocity_error"] = Field(
         "position_law",
-        description="U_ex, U_ey are the U_x, U_y of Eqs. 18-19, or the velocity error as printed",
+        description="U_ex, U_ey are the U_x, U_y of Eqs. 18-19; or the printed velocity error, "
+        "x_d_dot read as the desired velocity; or x_d_dot read as the virtual velocity of Eq. 9",
     )
     eq21: Literal["atan2", "printed"] = Field(
         "atan2", description="theta_d by the thrust-vector inversion, or Eq. 21's asin / cos(psi)"

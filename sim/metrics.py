@@ -3,7 +3,9 @@
 Conventions (docs/study.md): positional RMSE = sqrt(mean over samples of ex^2 + ey^2 + ez^2) per
 UAV over the whole run, attitude RMSE likewise over phi, theta, psi errors (angle minus the law's
 desired angle). A signal has settled at the first time after which |error| stays within its band
-until the end of the run: POSITION_BAND_M for x, y, z and ATTITUDE_BAND_RAD for the angles.
+until the end of the run: POSITION_BAND_M for x, y, z and ATTITUDE_BAND_RAD for the angles. A
+signal that entered the band less than SETTLE_HOLD_S before the end has not settled (chatter
+dipping into the band at the last samples is not settling).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import numpy as np
 
 POSITION_BAND_M = 0.05
 ATTITUDE_BAND_RAD = 0.02
+SETTLE_HOLD_S = 1.0
 AXES = ("x", "y", "z", "phi", "theta", "psi")
 
 
@@ -30,7 +33,7 @@ def settling_times(t: np.ndarray, err: np.ndarray, band: float) -> np.ndarray:
     # index of the last sample outside the band, per signal (-1 when always inside)
     last_out = np.where(outside.any(axis=0), k - 1 - np.argmax(outside[::-1], axis=0), -1)
     settled = np.where(last_out < 0, t[0], t[np.minimum(last_out + 1, k - 1)])
-    return np.where(last_out >= k - 1, np.nan, settled)
+    return np.where(settled > t[-1] - SETTLE_HOLD_S, np.nan, settled)
 
 
 def axis_statistics(err: np.ndarray) -> dict[str, np.ndarray]:

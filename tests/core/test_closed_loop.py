@@ -87,3 +87,12 @@ def test_printed_eq21_is_harmless_at_the_papers_yaw(name):
 def test_sgn_of_e_dot_in_eqs_18_19_loses_x_y(name):
     r = _with_reading(name, "weighted", "eq18_19_switch", "e_dot")
     assert np.linalg.norm(r.pos_err[-1, :2], axis=0).min() > 0.5
+
+
+@pytest.mark.parametrize("name", MISSIONS)
+def test_eq22_with_the_virtual_velocity_closes_x_y_with_a_bias(name):
+    """Read Eqs. 22-23's x_d_dot as Eq. 9's virtual velocity and x, y do converge, to a steady
+    offset: the helix's centripetal acceleration has no feed-forward on that path."""
+    r = _with_reading(name, "weighted", "eq22_23_input", "virtual_velocity_error")
+    final = np.linalg.norm(r.pos_err[-1], axis=0)
+    assert np.all((final > 0.05) & (final < 0.15)), final
