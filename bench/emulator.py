@@ -1,117 +1,167 @@
-"""Emulator benchmark: ``python bench/emulator.py`` prints its figures.
+"""Emulator benchmark: ``python bench/emulator.py`` (from the repository root) prints its figures.
 
-* vehicles sustained in real time on one core, with PX4's default streams and with streams
-  trimmed to HEARTBEAT + LOCAL_POSITION_NED + ATTITUDE at 50 Hz: the fleet is ticked flat out
-  and every packet is encoded and sent over a real UDP socket to 127.0.0.1 (a sink port nobody
-  reads); "sustained" = emulator seconds per CPU second >= 1;
-* the real-time factor of 8 vehicles with default streams, flat out (``--speed max``);
-* memory per vehicle (RSS growth per added vehicle).
+Every figure is measured on the real thing: a ``python -m sim serve`` process (one process, one
+thread, so one core) sending its streams over UDP to a ground-station socket on 127.0.0.1 that
+this script holds open (and does not read: the kernel drops what overflows, as a slow GCS would).
 
-Run ``python bench/emulator.py`` (or ``python -m bench.emulator``) from the repository root.
+* vehicles sustained in real time (``--speed 1``: emulator time keeps up with the wall clock
+  within 2 % over 8 s), with PX4's default streams, and with the streams trimmed by
+  SET_MESSAGE_INTERVAL to HEARTBEAT + LOCAL_POSITION_NED + ATTITUDE at 50 Hz as a GCS does;
+* the real-time factor of 8 vehicles with default streams at ``--speed max``;
+* memory per vehicle: resident set of a 201-vehicle process minus a 1-vehicle one, per vehicle.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
+import re
 import socket
+import subprocess
 import sys
 import time
-import tracemalloc
-
-# Run as a script, bench/ would shadow the packages with its own gcs.py: keep the repo's.
-if __package__ in (None, "") and sys.path and sys.path[0] == os.path.dirname(__file__):
-    sys.path[0] = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from sim.fleet import Fleet, FleetOptions
-
-TRIMMED = {
-    mav.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.02,
-    mav.MAVLINK_MSG_ID_ATTITUDE: 0.02,
-}
-
-
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAX_VEHICLES = 254  # MAVLink system ids 1..254 (255 is the ground station's)
+GCS_PORT, VEHICLE_PORT = 34540, 34580
+TRIMMED_US = {
+    mav.MAVLINK_MSG_ID_HEARTBEAT: 1_000_000,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20_000,
+    mav.MAVLINK_MSG_ID_ATTITUDE: 20_000,
+}
+STOPPED = re.compile(r"stopped at t=([\d.]+) s after ([\d.]+) s wall")
 
 
-def _fleet(n: int, trimmed: bool) -> Fleet:
-    positions = np.zeros((n, 3))
-    positions[:, 0] = 5.0 * np.arange(n)
-    fleet = Fleet(positions, list(range(1, n + 1)), FleetOptions(), time.time())
-    fleet.warm_up()
-    if trimmed:
-        for face in fleet.faces:
-            for msgid in list(face._interval):
-                face.set_message_interval(0.0, msgid, -1)
-            for msgid, period in TRIMMED.items():
-                face.set_message_interval(0.0, msgid, period * 1e6)
-    return fleet
+def _gcs_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", GCS_PORT))
+    return s
 
 
-def realtime_factor(n: int, trimmed: bool, seconds: float = 3.0) -> float:
-    """Emulator seconds per CPU second for ``n`` vehicles, packets sent over UDP."""
-    fleet = _fleet(n, trimmed)
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    target = ("127.0.0.1", 9)  # discard port: nobody listens, the kernel drops it
-    for _ in range(20):
-        fleet.tick()
-    start = time.process_time()
-    t0 = fleet.t
-    while fleet.t - t0 < seconds:
-        for _i, data in fleet.tick():
-            with contextlib.suppress(OSError):  # ICMP unreachable on a later send: expected
-                sink.sendto(data, target)
-    cpu = time.process_time() - start
-    sink.close()
-    return (fleet.t - t0) / cpu
+def _start(n: int, speed: str, duration: float) -> subprocess.Popen[str]:
+    args = [
+        sys.executable,
+        "-m",
+        "sim",
+        "serve",
+        "--vehicles",
+        str(n),
+        "--speed",
+        speed,
+        "--duration",
+        str(duration),
+        "--local-port",
+        str(VEHICLE_PORT),
+        "--remote-port",
+        str(GCS_PORT),
+        "--remote-port-max",
+        str(GCS_PORT),
+    ]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    proc.stdout.readline()  # the ready line
+    return proc
+
+
+def _trim(gcs: socket.socket, n: int) -> None:
+    """What a formation GCS does at connection: every stream off but the three it needs."""
+    packer = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    every = [
+        getattr(mav, f"MAVLINK_MSG_ID_{name}")
+        for name in (
+            "ATTITUDE",
+            "ATTITUDE_QUATERNION",
+            "GLOBAL_POSITION_INT",
+            "HIGHRES_IMU",
+            "LOCAL_POSITION_NED",
+            "ODOMETRY",
+            "ALTITUDE",
+            "ATTITUDE_TARGET",
+            "POSITION_TARGET_LOCAL_NED",
+            "SERVO_OUTPUT_RAW",
+            "TIMESYNC",
+            "VFR_HUD",
+            "GPS_RAW_INT",
+            "SYS_STATUS",
+            "EXTENDED_SYS_STATE",
+            "ESTIMATOR_STATUS",
+            "MISSION_CURRENT",
+            "PING",
+            "SCALED_PRESSURE",
+            "SYSTEM_TIME",
+            "BATTERY_STATUS",
+            "HOME_POSITION",
+            "VIBRATION",
+        )
+    ]
+    for i in range(n):
+        for msgid in every:
+            interval = TRIMMED_US.get(msgid, -1)
+            cmd = mav.MAVLink_command_long_message(
+                i + 1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msgid, interval, 0, 0, 0, 0, 0
+            )
+            gcs.sendto(cmd.pack(packer), ("127.0.0.1", VEHICLE_PORT + i))
+
+
+def speed_factor(n: int, speed: str, duration: float, trimmed: bool) -> float:
+    """Emulator seconds per wall second of ``serve`` with ``n`` vehicles."""
+    gcs = _gcs_socket()
+    try:
+        proc = _start(n, speed, duration)
+        if trimmed:
+            _trim(gcs, n)
+        out, _ = proc.communicate(timeout=duration * 20 + 60)
+    finally:
+        gcs.close()
+    match = STOPPED.search(out)
+    assert match, out
+    return float(match.group(1)) / float(match.group(2))
 
 
 def max_realtime_vehicles(trimmed: bool, start: int) -> int:
-    """Largest n (doubling then bisecting) with a real-time factor >= 1."""
+    """Largest n (doubling, then bisecting to ~5 %) that keeps real time at --speed 1."""
+
+    def ok(n: int) -> bool:
+        return speed_factor(n, "1", 8.0, trimmed) >= 0.98
+
     lo, hi = 0, start
-    while realtime_factor(hi, trimmed, 2.0) >= 1.0:
+    while ok(hi):
         if hi == MAX_VEHICLES:
             return hi
         lo, hi = hi, min(hi * 2, MAX_VEHICLES)
-    while hi - lo > max(1, lo // 16):
+    while hi - lo > max(1, lo // 20):
         mid = (lo + hi) // 2
-        if realtime_factor(mid, trimmed, 2.0) >= 1.0:
-            lo = mid
-        else:
-            hi = mid
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return lo
 
 
-def memory_per_vehicle_kib() -> float:
-    """Python + numpy allocations (tracemalloc) per vehicle, from a 1- and a 201-vehicle fleet."""
-    tracemalloc.start()
-    small = _fleet(1, False)
-    small.tick()
-    one = tracemalloc.get_traced_memory()[0]
-    big = _fleet(201, False)
-    big.tick()
-    both = tracemalloc.get_traced_memory()[0]
-    tracemalloc.stop()
-    del small, big
-    return (both - 2 * one) / 200 / 1024  # (201-fleet minus a 1-fleet) / 200
+def rss_kib(n: int) -> int:
+    gcs = _gcs_socket()
+    try:
+        proc = _start(n, "1", 30.0)
+        time.sleep(2.0)  # let it run a couple of seconds of streams before reading its RSS
+        with open(f"/proc/{proc.pid}/status") as f:
+            rss = next(int(line.split()[1]) for line in f if line.startswith("VmRSS"))
+        proc.terminate()
+        proc.communicate(timeout=30)
+    finally:
+        gcs.close()
+    return rss
 
 
 def main() -> None:
-    print("emulator benchmark (one core, packets encoded and sent over UDP to 127.0.0.1)")
-    n_default = max_realtime_vehicles(False, 8)
-    print(f"vehicles in real time, PX4 default streams:          {n_default}")
+    print("emulator benchmark: python -m sim serve, one process / one core, UDP to 127.0.0.1")
+    n_default = max_realtime_vehicles(False, 16)
+    print(f"vehicles in real time, PX4 default streams:              {n_default}")
     n_trim = max_realtime_vehicles(True, 64)
-    print(f"vehicles in real time, HEARTBEAT+LPN+ATTITUDE 50 Hz: {n_trim}")
-    print(f"real-time factor, 8 vehicles, default streams, max:  {realtime_factor(8, False):.1f}x")
-    print(
-        f"memory per vehicle:                                  {memory_per_vehicle_kib():.0f} KiB"
-    )
+    print(f"vehicles in real time, HEARTBEAT + LPN + ATTITUDE 50 Hz: {n_trim}")
+    factor = speed_factor(8, "max", 30.0, False)
+    print(f"real-time factor, 8 vehicles, default streams, --speed max: {factor:.1f}x")
+    per_vehicle = (rss_kib(201) - rss_kib(1)) / 200
+    print(f"memory per vehicle (RSS):                                {per_vehicle:.0f} KiB")
 
 
 if __name__ == "__main__":
