@@ -179,3 +179,19 @@ def test_each_vehicle_has_its_own_local_frame_and_home() -> None:
     m_per_deg = 6371000.0 * math.radians(1.0) * math.cos(math.radians(px4.DEFAULT_HOME[0]))
     assert (homes[1][1] - homes[0][1]) * m_per_deg == pytest.approx(5.0, abs=0.01)
     assert f.tel.lon[2] == pytest.approx(homes[2][1], abs=1e-9)
+
+
+def test_noise_and_wind_are_seeded_and_off_by_default() -> None:
+    def run(seed: int, noise: float, wind: float) -> np.ndarray:
+        options = FleetOptions(seed=seed, noise_m=noise, wind_mps2=wind)
+        f = Fleet(np.zeros((2, 3)), [1, 2], options, time.time())
+        zs = []
+        for _ in range(200):
+            f.tick()
+            zs.append(f.tel.pos[:, 2].copy())
+        return np.array(zs)
+
+    assert np.all(run(0, 0.0, 0.0) == 0.0)  # at rest and noiseless: exactly 0, unlike PX4's EKF
+    a, b, c = run(3, 0.2, 0.5), run(3, 0.2, 0.5), run(4, 0.2, 0.5)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.std(a) == pytest.approx(0.2, rel=0.2)
