@@ -22,6 +22,7 @@ from rich.console import Console
 from gcs import __version__
 from gcs.link import LinkError, load_signing_key, parse_url
 from gcs.mission import Mission, MissionError, load_mission
+from gcs.report import report_table
 from gcs.setpoints import COMMAND_KINDS
 from gcs.station import Options, Station
 
@@ -186,6 +187,7 @@ async def _demo(
 
 def _print_report(report: dict[str, Any], console: Console) -> None:
     print(json.dumps(report, indent=2))
+    console.print(report_table(report))
     if report.get("failure"):
         console.print(f"[bold red]flight failed: {report['failure']}[/]")
 

@@ -152,6 +152,29 @@ def status_table(fleet: Fleet, recorder: Recorder, phase: str, now: float) -> Ta
     return table
 
 
+def report_table(report: dict[str, Any]) -> Table:
+    """The JSON report as a table: one row per vehicle."""
+    jit = report["tick_jitter_ms"]
+    table = Table(
+        title=f"{report['mission']} ({report['command']}, {report['rate_hz']:g} Hz): "
+        f"{report.get('outcome', '?')}; tick jitter p50 {jit['p50']:.1f} / p99 {jit['p99']:.1f} ms"
+    )
+    for col in ("slot", "sysid", "RMSE m", "RMSE after 10 s m", "final error m", "ticks", "stale"):
+        table.add_column(col, justify="right")
+    for v in report["vehicles"]:
+        table.add_row(
+            str(v["slot"]),
+            str(v["sysid"]),
+            *(
+                "-" if v[key] is None else f"{v[key]:.3f}"
+                for key in ("pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m")
+            ),
+            str(v["ticks_sent"]),
+            str(v["stale_events"]),
+        )
+    return table
+
+
 def _rmse(sq: float, count: float) -> float | None:
     return float(math.sqrt(sq / count)) if count else None
 
