@@ -480,27 +480,24 @@ class Sequence:
         """Encode and queue one setpoint per vehicle in ``mask``; returns who got one."""
         if thrust is None:
             attitude, thrust = setpoints.accel_to_attitude(accel, attitude[2], self.mass, self.g)
-        sent = np.zeros(self.fleet.n, dtype=bool)
-        ms = int(now * 1000) & 0xFFFFFFFF
-        for k, vehicle in enumerate(self.fleet.slots):
-            if vehicle is None or not mask[k]:
-                continue
-            hover = vehicle.hover_thrust or px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
-            vehicle.send(
-                setpoints.encode(
-                    self.config.command,
-                    vehicle.sysid,
-                    ms,
-                    accel[:, k],
-                    velocity[:, k],
-                    attitude[:, k],
-                    float(thrust[k]),
-                    self.mass,
-                    self.g,
-                    hover,
-                )
-            )
-            sent[k] = True
+        sent = np.array([v is not None for v in self.fleet.slots]) & mask
+        chosen = [v for v, m in zip(self.fleet.slots, sent, strict=True) if v is not None and m]
+        default_hover = px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
+        hover = np.array([v.hover_thrust or default_hover for v in chosen])
+        messages = setpoints.encode(
+            self.config.command,
+            [v.sysid for v in chosen],
+            int(now * 1000) & 0xFFFFFFFF,
+            accel[:, sent],
+            velocity[:, sent],
+            attitude[:, sent],
+            np.asarray(thrust)[sent],
+            self.mass,
+            self.g,
+            hover,
+        )
+        for vehicle, msg in zip(chosen, messages, strict=True):
+            vehicle.send(msg)
         return sent
 
 

@@ -151,90 +151,67 @@ def accel_to_attitude(
     return np.stack([phi, theta, yaw]), u1
 
 
-def normalised_thrust(thrust_n: float, mass: float, g: float, hover: float) -> float:
+def normalised_thrust(thrust_n: np.ndarray, mass: float, g: float, hover: np.ndarray) -> np.ndarray:
     """PX4's normalised collective thrust: T = U1 / (m g) * MPC_THR_HOVER, within [0, 1]."""
-    return float(np.clip(thrust_n / (mass * g) * hover, 0.0, 1.0))
-
-
-def yaw_ned(psi_enu: float) -> float:
-    """Yaw of a SET_POSITION_TARGET_LOCAL_NED (from north, clockwise) for an ENU yaw."""
-    return float(frames.euler_enu_ned(np.array([0.0, 0.0, psi_enu]))[2])
-
-
-def attitude_target(
-    sysid: int, time_boot_ms: int, attitude_enu: np.ndarray, thrust_norm: float
-) -> mavlink.MAVLink_set_attitude_target_message:
-    """SET_ATTITUDE_TARGET: FRD-in-NED quaternion of the ENU/FLU attitude, body rates ignored."""
-    q = frames.euler_to_quaternion(frames.euler_enu_ned(attitude_enu))
-    return mavlink.MAVLink_set_attitude_target_message(
-        time_boot_ms,
-        sysid,
-        px4.MAV_COMP_ID_AUTOPILOT1,
-        px4.ATTITUDE_TARGET_IGNORE_RATES,
-        [float(x) for x in q],
-        0.0,
-        0.0,
-        0.0,
-        thrust_norm,
-    )
-
-
-def local_ned_target(
-    sysid: int,
-    time_boot_ms: int,
-    type_mask: int,
-    psi_enu: float,
-    velocity_enu: np.ndarray | None = None,
-    accel_enu: np.ndarray | None = None,
-) -> mavlink.MAVLink_set_position_target_local_ned_message:
-    """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED; ignored fields are sent as 0."""
-    vel = frames.enu_ned(velocity_enu) if velocity_enu is not None else np.zeros(3)
-    acc = frames.enu_ned(accel_enu) if accel_enu is not None else np.zeros(3)
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms,
-        sysid,
-        px4.MAV_COMP_ID_AUTOPILOT1,
-        px4.MAV_FRAME_LOCAL_NED,
-        type_mask,
-        0.0,
-        0.0,
-        0.0,
-        *(float(x) for x in vel),
-        *(float(x) for x in acc),
-        yaw_ned(psi_enu),
-        0.0,
-    )
+    return np.clip(np.asarray(thrust_n) / (mass * g) * np.asarray(hover), 0.0, 1.0)
 
 
 def velocity_gains() -> np.ndarray:
-    """PX4's velocity-loop P gains (ENU axes): acceleration per m/s of velocity error."""
+    """PX4's velocity-loop P gains (ENU axes, (3, 1)): acceleration per m/s of velocity error."""
     xy = px4.PARAM_DEFAULTS["MPC_XY_VEL_P_ACC"][1]
     z = px4.PARAM_DEFAULTS["MPC_Z_VEL_P_ACC"][1]
-    return np.array([xy, xy, z])
+    return np.array([[xy], [xy], [z]])
 
 
 def encode(
     kind: CommandKind,
-    sysid: int,
+    sysids: list[int],
     time_boot_ms: int,
-    accel_enu: np.ndarray,
-    velocity_enu: np.ndarray,
-    attitude_enu: np.ndarray,
-    thrust_n: float,
+    accel: np.ndarray,
+    velocity: np.ndarray,
+    attitude: np.ndarray,
+    thrust_n: np.ndarray,
     mass: float,
     g: float,
-    hover: float,
-) -> mavlink.MAVLink_message:
-    """One vehicle's setpoint message of the chosen kind (all inputs ENU, one vehicle)."""
-    psi = float(attitude_enu[2])
+    hover: np.ndarray,
+) -> list[mavlink.MAVLink_message]:
+    """One setpoint message per vehicle of the chosen kind; inputs (3, N) / (N,) ENU, FLU.
+
+    Frame conversions run once for the fleet (:mod:`gcs.frames`); the loop only builds messages.
+    """
+    comp = px4.MAV_COMP_ID_AUTOPILOT1
+    euler_ned = frames.euler_enu_ned(attitude.T)
     if kind == "attitude":
-        return attitude_target(
-            sysid, time_boot_ms, attitude_enu, normalised_thrust(thrust_n, mass, g, hover)
-        )
+        q = frames.euler_to_quaternion(euler_ned).tolist()
+        thrust = normalised_thrust(thrust_n, mass, g, hover).tolist()
+        return [
+            mavlink.MAVLink_set_attitude_target_message(
+                time_boot_ms,
+                sysid,
+                comp,
+                px4.ATTITUDE_TARGET_IGNORE_RATES,
+                q[k],
+                0.0,
+                0.0,
+                0.0,
+                thrust[k],
+            )
+            for k, sysid in enumerate(sysids)
+        ]
+    zeros = np.zeros((len(sysids), 3))
     if kind == "velocity":
-        v_sp = velocity_enu + accel_enu / velocity_gains()
-        return local_ned_target(sysid, time_boot_ms, px4.TYPEMASK_VELOCITY_ONLY, psi, v_sp)
-    return local_ned_target(sysid, time_boot_ms, px4.TYPEMASK_ACCEL_ONLY, psi, accel_enu=accel_enu)
+        mask = px4.TYPEMASK_VELOCITY_ONLY
+        vel, acc = frames.enu_ned((velocity + accel / velocity_gains()).T), zeros
+    else:
+        mask = px4.TYPEMASK_ACCEL_ONLY
+        vel, acc = zeros, frames.enu_ned(accel.T)
+    rows = np.concatenate([vel, acc, euler_ned[:, 2:]], axis=1).tolist()
+    return [
+        mavlink.MAVLink_set_position_target_local_ned_message(
+            time_boot_ms, sysid, comp, px4.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, 0.0, *rows[k], 0.0
+        )
+        for k, sysid in enumerate(sysids)
+    ]
 
 
 def ground_idle_accel(g: float) -> np.ndarray:

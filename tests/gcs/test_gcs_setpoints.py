@@ -67,59 +67,78 @@ def test_accel_to_attitude_inverts_eq4() -> None:
     assert u1[2] == pytest.approx(0.5 * G)
 
 
+def encode_one(
+    kind: str,
+    accel: list[float],
+    velocity: list[float],
+    attitude: list[float],
+    thrust_n: float = 0.5 * G,
+    hover: float = 0.5,
+) -> mavlink.MAVLink_message:
+    """One vehicle (sysid 3) through the fleet encoder, packed and decoded."""
+    col = lambda x: np.array(x, dtype=float).reshape(3, 1)  # noqa: E731
+    (msg,) = setpoints.encode(
+        kind,
+        [3],
+        1234,
+        col(accel),
+        col(velocity),
+        col(attitude),
+        np.array([thrust_n]),
+        0.5,
+        G,
+        np.array([hover]),
+    )
+    return roundtrip(msg)
+
+
 def test_attitude_target_quaternion_and_hover_thrust() -> None:
     # Level, facing north: ENU yaw pi/2 is NED yaw 0, identity quaternion; U1 = m g -> hover.
-    thrust = setpoints.normalised_thrust(0.5 * G, 0.5, G, 0.496)
-    msg = roundtrip(setpoints.attitude_target(3, 1234, np.array([0.0, 0.0, math.pi / 2]), thrust))
+    msg = encode_one("attitude", [0, 0, 0], [0, 0, 0], [0.0, 0.0, math.pi / 2], hover=0.496)
     assert msg.get_type() == "SET_ATTITUDE_TARGET" and msg.target_system == 3
     np.testing.assert_allclose(msg.q, [1.0, 0.0, 0.0, 0.0], atol=1e-7)
     assert msg.thrust == pytest.approx(0.496)
     assert msg.type_mask == px4.ATTITUDE_TARGET_IGNORE_RATES
     # Twice the weight saturates at 1 only beyond 1 / hover.
-    assert setpoints.normalised_thrust(2 * 0.5 * G, 0.5, G, 0.5) == pytest.approx(1.0)
-    assert setpoints.normalised_thrust(3 * 0.5 * G, 0.5, G, 0.5) == 1.0
-    # Roll right (FLU roll = FRD roll) survives the frame change.
-    msg = roundtrip(setpoints.attitude_target(1, 0, np.array([0.2, 0.1, math.pi / 2]), 0.5))
+    assert setpoints.normalised_thrust(np.array([2 * 0.5 * G]), 0.5, G, 0.5)[0] == 1.0
+    assert setpoints.normalised_thrust(np.array([0.8 * 0.5 * G]), 0.5, G, 0.5)[0] == 0.4
+    # Roll right (FLU roll = FRD roll) survives the frame change; pitch flips sign.
+    msg = encode_one("attitude", [0, 0, 0], [0, 0, 0], [0.2, 0.1, math.pi / 2])
     back = frames.quaternion_to_euler(np.array(msg.q))
     np.testing.assert_allclose(back, [0.2, -0.1, 0.0], atol=1e-6)
 
 
 def test_acceleration_target_is_ned_accel_only() -> None:
-    msg = setpoints.encode(
-        "acceleration",
-        2,
-        10,
-        np.array([1.0, 2.0, 3.0]),
-        np.zeros(3),
-        np.array([0.0, 0.0, 0.0]),
-        0.0,
-        0.5,
-        G,
-        0.5,
-    )
-    msg = roundtrip(msg)
-    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    msg = encode_one("acceleration", [1.0, 2.0, 3.0], [9.0, 9.0, 9.0], [0.0, 0.0, 0.0])
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.target_system == 3
     assert msg.type_mask == 2111 and msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
     assert (msg.afx, msg.afy, msg.afz) == pytest.approx((2.0, 1.0, -3.0))
+    assert (msg.vx, msg.vy, msg.vz) == (0.0, 0.0, 0.0)
     assert msg.yaw == pytest.approx(math.pi / 2)  # ENU yaw 0 (east) is NED yaw 90 deg
 
 
 def test_velocity_target_adds_accel_over_px4_gain() -> None:
-    msg = setpoints.encode(
-        "velocity",
-        2,
-        10,
-        np.array([1.8, 0.0, 4.0]),
-        np.array([1.0, 0.0, 0.0]),
-        np.zeros(3),
-        0.0,
-        0.5,
-        G,
-        0.5,
-    )
-    msg = roundtrip(msg)
+    msg = encode_one("velocity", [1.8, 0.0, 4.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
     assert msg.type_mask == 2503
     assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.0, 2.0, -1.0))
+
+
+def test_fleet_encoding_keeps_vehicles_apart() -> None:
+    accel = np.array([[1.0, -1.0], [0.0, 0.5], [0.0, 0.0]])
+    msgs = setpoints.encode(
+        "acceleration",
+        [7, 9],
+        0,
+        accel,
+        np.zeros((3, 2)),
+        np.zeros((3, 2)),
+        np.zeros(2),
+        0.5,
+        G,
+        np.full(2, 0.5),
+    )
+    assert [m.target_system for m in msgs] == [7, 9]
+    assert [(m.afx, m.afy) for m in msgs] == [(0.0, 1.0), (0.5, -1.0)]
 
 
 def test_geofence_pulls_back_and_separation_holds() -> None:
