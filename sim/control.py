@@ -24,6 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gcs.jit import jit
 from gcs.px4 import DEG
 
 G = 9.80665  # PX4's CONSTANTS_ONE_G
@@ -69,6 +70,7 @@ def gains_from_params(p: Mapping[str, float] | object) -> PositionGains:
     )
 
 
+@jit
 def _add_if_not_nan(setpoint: np.ndarray, addition: np.ndarray) -> np.ndarray:
     """PX4 ControlMath::addIfNotNan: a NaN setpoint takes the addition, a NaN addition leaves
     the setpoint, else both add."""
@@ -77,6 +79,7 @@ def _add_if_not_nan(setpoint: np.ndarray, addition: np.ndarray) -> np.ndarray:
     )
 
 
+@jit
 def position_control(
     pos: np.ndarray,
     vel: np.ndarray,
@@ -94,7 +97,7 @@ def position_control(
     vxy = np.hypot(vel_sp[0], vel_sp[1])
     scale = np.where(vxy > g.vel_max_xy, g.vel_max_xy / np.maximum(vxy, 1e-9), 1.0)
     vel_sp = np.stack(
-        [vel_sp[0] * scale, vel_sp[1] * scale, np.clip(vel_sp[2], -g.vel_max_up, g.vel_max_dn)]
+        (vel_sp[0] * scale, vel_sp[1] * scale, np.clip(vel_sp[2], -g.vel_max_up, g.vel_max_dn))
     )
     # Velocity loop (PID) into the acceleration setpoint.
     vel_err = vel_sp - vel
@@ -116,17 +119,18 @@ def position_control(
     return thr, vel_int + g.vel_i * vel_err * dt
 
 
+@jit
 def _acceleration_to_thrust(acc_sp: np.ndarray, g: PositionGains) -> np.ndarray:
     """PositionControl::_accelerationControl plus the thrust saturation of _velocityControl."""
-    body_z = np.stack([-acc_sp[0], -acc_sp[1], np.full(acc_sp.shape[1], G)])
-    body_z = body_z / np.linalg.norm(body_z, axis=0)
+    body_z = np.stack((-acc_sp[0], -acc_sp[1], np.full(acc_sp.shape[1], G)))
+    body_z = body_z / np.sqrt((body_z * body_z).sum(axis=0))
     # ControlMath::limitTilt about the world up axis.
     tilt = np.arccos(np.clip(body_z[2], -1.0, 1.0))
     over = tilt > g.tilt_max
     horiz = np.hypot(body_z[0], body_z[1])
     k = np.where(over, np.sin(g.tilt_max) / np.maximum(horiz, 1e-9), 1.0)
     body_z = np.where(
-        over, np.stack([body_z[0] * k, body_z[1] * k, np.full_like(k, np.cos(g.tilt_max))]), body_z
+        over, np.stack((body_z[0] * k, body_z[1] * k, np.full_like(k, np.cos(g.tilt_max)))), body_z
     )
     collective = (acc_sp[2] * (g.thr_hover / G) - g.thr_hover) / body_z[2]
     collective = np.minimum(collective, -g.thr_min)

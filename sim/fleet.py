@@ -90,6 +90,8 @@ class Fleet:
         self._gust = np.zeros((3, n))
         self._rng = np.random.default_rng(options.seed)
         self.att_gains = bandwidth_attitude_gains(options.attitude_omega, options.attitude_zeta)
+        self._gains_version = -1  # MPC_* gains, rebuilt when vehicle 1's parameters change
+        self._gains = gains_from_params(Params(1))
         lat, lon, alt = frames.ned_to_geodetic(frames.enu_ned(self.origins), options.reference)
         self.params = [Params(s) for s in sysids]
         self.autopilots = [Autopilot(s, p) for s, p in zip(sysids, self.params, strict=True)]
@@ -118,6 +120,8 @@ class Fleet:
             self._gust,
         )
         thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
+        zero = np.zeros((3, self.n))
+        position_control(zero, zero, zero, zero, zero, zero, zero, opts.control_dt, self._gains)
 
     # ------------------------------------------------------------------ input
     def receive(self, i: int, msg: Any) -> list[tuple[int, bytes]]:
@@ -199,7 +203,10 @@ class Fleet:
         demands = [ap.demand() for ap in self.autopilots]
         kind = np.array([d.kind for d in demands])
         hover = np.array([p["MPC_THR_HOVER"] for p in self.params])
-        gains = gains_from_params(self.params[0])
+        if self._gains_version != self.params[0].version:
+            self._gains = gains_from_params(self.params[0])
+            self._gains_version = self.params[0].version
+        gains = self._gains
         traj = kind == DemandKind.TRAJECTORY
         yaw_ned = np.array([d.yaw for d in demands])
         thr, vel_int = position_control(

@@ -18,6 +18,7 @@ class Params:
         self._values = {name: float(v) for name, (_, v) in px4.PARAM_DEFAULTS.items()}
         self._values["MAV_SYS_ID"] = float(sysid)
         self.names = sorted(self._values)
+        self.version = 0  # bumped on every set, so users can cache what they derive
 
     def __getitem__(self, name: str) -> float:
         return self._values[name]
@@ -36,3 +37,4 @@ class Params:
         if self._types[name] == px4.MAV_PARAM_TYPE_INT32:
             value = float(int(value))
         self._values[name] = float(value)
+        self.version += 1
