@@ -25,7 +25,9 @@ from gcs.mission import MissionError, load_mission
 from sim.fleet import Fleet, FleetOptions
 from sim.links import Links
 
-BATCH_TICKS = 10  # at most this many ticks between two looks at the sockets when behind
+# At most this many ticks between two looks at the sockets when behind: catching up in small
+# steps keeps the emulator clock smooth for a GCS that follows time_boot_ms.
+BATCH_TICKS = 2
 
 
 def _speed(text: str) -> float:

@@ -12,6 +12,7 @@ import os
 import signal
 import socket
 import sys
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -191,23 +192,30 @@ class Emulator:
         self.banner = ""
 
     async def start(self, timeout: float = 60.0) -> None:
+        # stderr to a file: a pipe nobody drains during the run could fill and block the child.
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 - closed in stop()
         self.proc = await asyncio.create_subprocess_exec(
-            *self.args, cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE
+            *self.args, cwd=ROOT, stdout=asyncio.subprocess.PIPE, stderr=self._stderr
         )
         assert self.proc.stdout is not None
         line = await asyncio.wait_for(self.proc.stdout.readline(), timeout)
         self.banner = line.decode()
         if not self.banner.startswith("sim serve:"):
-            err = (await self.proc.stderr.read()).decode() if self.proc.stderr else ""
-            raise AssertionError(f"emulator did not start: {self.banner!r} {err}")
+            raise AssertionError(f"emulator did not start: {self.banner!r} {self._err()}")
+
+    def _err(self) -> str:
+        self._stderr.seek(0)
+        return self._stderr.read().decode(errors="replace")
 
     async def stop(self, timeout: float = 10.0) -> tuple[int, str, str]:
         """SIGTERM, then the exit code and the rest of stdout / stderr."""
         assert self.proc is not None
         if self.proc.returncode is None:
             self.proc.send_signal(signal.SIGTERM)
-        out, err = await asyncio.wait_for(self.proc.communicate(), timeout)
-        return self.proc.returncode or 0, out.decode(), err.decode()
+        out, _ = await asyncio.wait_for(self.proc.communicate(), timeout)
+        err = self._err()
+        self._stderr.close()
+        return self.proc.returncode or 0, out.decode(), err
 
 
 def message(kind: str, fields: dict[str, Any]) -> Any:
