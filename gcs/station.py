@@ -163,6 +163,7 @@ class Station:
         log_dir = self.options.log_dir
         if log_dir is not None:
             self.tlog = Tlog(log_dir / "flight.tlog")
+        error: str | None = None
         try:
             for url in self.options.urls or default_urls(self.mission.n):
                 link = Link(
@@ -175,6 +176,9 @@ class Station:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(signal.SIGINT, self._interrupt)
             await self._schedule()
+        except BaseException as exc:
+            error = f"{type(exc).__name__}: {exc}"
+            raise
         finally:
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.remove_signal_handler(signal.SIGINT)
@@ -183,16 +187,20 @@ class Station:
             self.recorder.close()
             if self.tlog is not None:
                 self.tlog.close()
-        extra = self._outcome()
-        if report_path is not None:
-            return self.recorder.write(report_path, extra)
-        return self.recorder.summary() | extra
+            # Written even when the flight ends in an exception or a cancellation: what was
+            # measured so far is never lost.
+            extra = self._outcome(error)
+            report = self.recorder.summary() | extra
+            if report_path is not None:
+                self.recorder.write(report_path, extra)
+        return report
 
-    def _outcome(self) -> dict[str, Any]:
+    def _outcome(self, error: str | None = None) -> dict[str, Any]:
         seq = self.sequence
+        outcome = "aborted" if seq.aborted else ("failed" if seq.failure else "ok")
         return {
-            "outcome": "aborted" if seq.aborted else ("failed" if seq.failure else "ok"),
-            "failure": seq.failure,
+            "outcome": "error" if error else outcome,
+            "failure": error or seq.failure,
             "phase": seq.phase.value,
             "placement": self.fleet.placement,
             "released": [v.sysid for v in self.fleet.vehicles if v.released],

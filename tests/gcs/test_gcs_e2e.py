@@ -60,10 +60,11 @@ def free_base(n: int) -> int:
 class Emulator:
     """``python -m sim serve`` for one mission on private ports, with a fault control port."""
 
-    def __init__(self, mission: Mission, path: Path, extra: list[str]) -> None:
+    def __init__(self, mission: Mission, path: Path, extra: list[str], shared: bool) -> None:
         self.n = mission.n
         self.path = path
         self.extra = extra
+        self.shared = shared
         self.vehicle_base = free_base(self.n)
         self.gcs_base = free_base(self.n)
         self.control_port = free_base(1)
@@ -72,13 +73,20 @@ class Emulator:
 
     @property
     def urls(self) -> list[str]:
+        if self.shared:  # one socket for the whole fleet, vehicles told apart by system id
+            return [f"udpin://127.0.0.1:{self.gcs_base}"]
         return [f"udpin://127.0.0.1:{self.gcs_base + i}" for i in range(self.n)]
 
     async def start(self) -> None:
         cmd = [sys.executable, "-m", "sim", "serve", "--mission", str(self.path)]
         cmd += ["--speed", str(SPEED), "--seed", "7"]
-        cmd += ["--local-port", str(self.vehicle_base), "--remote-port", str(self.gcs_base)]
-        cmd += ["--remote-port-max", "65535", "--control-port", str(self.control_port)]
+        if self.shared:
+            cmd += ["--shared-port", str(self.vehicle_base)]
+            cmd += ["--shared-remote", f"127.0.0.1:{self.gcs_base}"]
+        else:
+            cmd += ["--local-port", str(self.vehicle_base), "--remote-port", str(self.gcs_base)]
+            cmd += ["--remote-port-max", "65535"]
+        cmd += ["--control-port", str(self.control_port)]
         self.proc = await asyncio.create_subprocess_exec(
             *cmd,
             *self.extra,
@@ -125,8 +133,10 @@ class Emulator:
 async def emulator() -> AsyncIterator[Callable[..., Any]]:
     started: list[Emulator] = []
 
-    async def start(mission: Mission, path: Path, extra: list[str] | None = None) -> Emulator:
-        emu = Emulator(mission, path, extra or [])
+    async def start(
+        mission: Mission, path: Path, extra: list[str] | None = None, shared: bool = False
+    ) -> Emulator:
+        emu = Emulator(mission, path, extra or [], shared)
         started.append(emu)
         await emu.start()
         return emu
@@ -182,7 +192,6 @@ def flight_budget(mission: Mission) -> float:
         ("octahedron", "acceleration", "improved"),
         ("cube", "acceleration", "improved"),
         ("cube", "attitude", "improved"),
-        ("tetrahedron", "acceleration", "paper"),
     ],
 )
 async def test_mission_flies_converges_and_lands(
@@ -208,6 +217,25 @@ async def test_mission_flies_converges_and_lands(
         assert np.all(np.abs(ours / ref - 1.0) <= 0.3), (ours, ref)
     # Vehicle clock: 99 % of the ticks run within one control period of their deadline.
     assert report["tick_jitter_ms"]["p99"] <= 1000.0 / report["rate_hz"]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(240)
+async def test_paper_law_on_one_shared_port_with_discovery(
+    emulator: Callable[..., Any], tmp_path: Path
+) -> None:
+    """The paper's law; the whole fleet behind one UDP endpoint (as behind a MAVLink router),
+    slots given to system ids in the order their heartbeats arrive."""
+    base = mission_of("tetrahedron", "paper")
+    mission = base.model_copy(update={"gcs": base.gcs.model_copy(update={"assign": "discovery"})})
+    emu = await emulator(mission, MISSIONS / "tetrahedron.toml", shared=True)
+    station = station_for(mission, emu, tmp_path, "acceleration")
+    report = await asyncio.wait_for(station.run(), flight_budget(mission))
+    assert report["outcome"] == "ok", report["failure"]
+    assert len(station.links) == 1 and report["landed_disarmed"]
+    assert sorted(v["sysid"] for v in report["vehicles"]) == [1, 2, 3, 4]
+    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
+    assert all(f is not None and f < 0.10 for f in finals), finals
 
 
 @pytest.mark.asyncio

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import socket
 from pathlib import Path
@@ -166,3 +167,22 @@ async def test_signing_rejects_unsigned_injection() -> None:
     finally:
         peer.close()
         gcs.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_station_keeps_its_report_when_a_link_cannot_open(tmp_path: Path) -> None:
+    """A port already taken: the error propagates, yet report.json and the tlog are written."""
+    from gcs.mission import load_mission
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        url = f"udpin://127.0.0.1:{taken.getsockname()[1]}"
+        station = Station(mission, Options(urls=[url], log_dir=tmp_path, live=False))
+        with pytest.raises(LinkError, match=r"connection udpin://127\.0\.0\.1"):
+            await station.run(tmp_path / "report.json")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["outcome"] == "error" and "LinkError" in report["failure"]
+    assert (tmp_path / "flight.tlog").exists() and (tmp_path / "ticks.csv").exists()

@@ -191,3 +191,14 @@ def test_stale_vehicle_leaves_the_graph_and_fails_safe() -> None:
     assert vehicle.released and flight.doubles[3].mode == px4.Px4Mode.POSCTL
     assert flight.seq.phase == Phase.DONE
     assert np.all(flight.formation_errors()[:3] < 0.10)
+
+
+def test_discovery_gives_slots_in_the_order_autopilots_are_heard() -> None:
+    fleet = Fleet(2, None, np.zeros((2, 3)))
+    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is None  # telemetry alone: no slot
+    first = fleet.vehicle_for(7, is_autopilot_heartbeat=True)
+    second = fleet.vehicle_for(3, is_autopilot_heartbeat=True)
+    assert first is not None and second is not None
+    assert (first.sysid, first.slot, second.sysid, second.slot) == (7, 0, 3, 1)
+    assert fleet.vehicle_for(9, is_autopilot_heartbeat=True) is None  # all slots taken
+    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is first and fleet.complete()
