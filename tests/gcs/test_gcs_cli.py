@@ -1,0 +1,90 @@
+"""``python -m gcs`` as a process: help, version, and user mistakes (one line, exit code 2)."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rich.console import Console
+
+from gcs import __version__
+from gcs.fleet import Fleet
+from gcs.report import Recorder, report_table, status_table
+
+ROOT = Path(__file__).resolve().parents[2]
+TETRA = str(ROOT / "missions" / "tetrahedron.toml")
+
+
+def gcs(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "gcs", *args], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
+
+
+@pytest.mark.timeout(120)
+def test_help_and_version() -> None:
+    out = gcs("--help")
+    assert out.returncode == 0 and "fly" in out.stdout and "demo" in out.stdout
+    fly = gcs("fly", "--help")
+    for option in (
+        "--connect",
+        "--command",
+        "--law",
+        "--rate",
+        "--log",
+        "--no-arm",
+        "--signing-key",
+        "--clock",
+    ):
+        assert option in fly.stdout
+    version = gcs("--version")
+    assert version.returncode == 0 and __version__ in version.stdout
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["fly", "missing.toml"], "missing.toml: no such mission file"),
+        (["fly", TETRA, "--connect", "tcp://1.2.3.4:5"], "expected udpin://HOST:PORT"),
+        (["fly", TETRA, "--connect", "udpin://127.0.0.1:99999"], "port in 1..65535"),
+        (["fly", TETRA, "--signing-key", "no-such-key"], "signing key no-such-key: cannot read"),
+        (["fly", TETRA, "--command", "thrust"], "invalid choice: 'thrust'"),
+        (["fly", TETRA, "--rate", "-5"], "expected a positive number"),
+    ],
+)
+def test_user_mistakes_are_one_line_and_exit_2(
+    tmp_path: Path, args: list[str], message: str
+) -> None:
+    out = gcs(*args, "--log", str(tmp_path / "logs"))
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_mission_file_names_file_and_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        (ROOT / "missions" / "tetrahedron.toml")
+        .read_text()
+        .replace("range_m = 6.0", "range_m = -1.0")
+    )
+    out = gcs("fly", str(bad))
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert str(bad) in out.stderr and "graph.range_m" in out.stderr
+
+
+def test_status_and_report_tables_render() -> None:
+    fleet = Fleet(2, [1, 2], np.zeros((2, 3)))
+    recorder = Recorder(None, "tetrahedron", "acceleration", 50.0, fleet)
+    console = Console(file=io.StringIO(), width=160)
+    console.print(status_table(fleet, recorder, "connect", 0.0))
+    report = recorder.summary() | {"outcome": "ok"}
+    console.print(report_table(json.loads(json.dumps(report))))
+    text = console.file.getvalue()
+    assert "connect" in text and "AUTO" not in text and "tetrahedron (acceleration, 50 Hz)" in text
