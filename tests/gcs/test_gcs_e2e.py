@@ -287,10 +287,11 @@ async def test_killed_vehicle_drops_out_and_the_rest_keep_formation(
 async def test_offboard_stream_stop_fails_safe_the_px4_way(
     emulator: Callable[..., Any], tmp_path: Path
 ) -> None:
-    """Setpoints stop reaching vehicle 2: PX4 switches it to POSCTL; the GCS reports and lets go."""
+    """Setpoints stop reaching vehicle 2: PX4 switches it to POSCTL; the GCS reports and lets go.
+    The others fly on with ``--command velocity`` (PX4's velocity loop under the law)."""
     mission = mission_of("tetrahedron", duration=15.0)
     emu = await emulator(mission, MISSIONS / "tetrahedron.toml")
-    station = station_for(mission, emu, tmp_path, "acceleration")
+    station = station_for(mission, emu, tmp_path, "velocity")
     flight = asyncio.ensure_future(station.run())
     await until(lambda: formation_time(station) > 6.0, flight_budget(mission), "formation t > 6 s")
     await emu.fault({"sysid": 2, "loss_up": 1.0})
