@@ -44,7 +44,6 @@ from gcs.formation import Formation  # noqa: E402
 from gcs.link import Link, PeerCodec, parse_url  # noqa: E402
 from gcs.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
-from gcs.setpoints import SafetyLimits  # noqa: E402
 
 RATE_HZ = 50.0
 
@@ -68,15 +67,7 @@ def flying_sequence(mission: Mission) -> Sequence:
     """A sequence already in the formation phase with every vehicle commanded."""
     fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
     fleet.place(use_geodetic=False)
-    v = mission.vehicle
-    seq = Sequence(
-        fleet,
-        Formation(mission),
-        SafetyLimits.from_mission(mission.limits),
-        v.mass_kg,
-        v.gravity_mps2,
-        1e9,
-    )
+    seq = Sequence.for_mission(mission.with_duration(1e9), fleet)
     seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
     for vehicle in fleet.vehicles:
         vehicle.commanded = True

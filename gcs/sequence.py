@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs import px4, setpoints
 from gcs.fleet import Fleet, FleetState
 from gcs.formation import Commands, Formation
+from gcs.mission import Mission
 from gcs.setpoints import CommandKind, SafetyLimits
 from gcs.vehicle import Vehicle
 
@@ -125,6 +126,20 @@ class Sequence:
     _outside: set[int] = field(default_factory=set)
     _idle_due: float = -np.inf
     _stream_from: float | None = None
+
+    @classmethod
+    def for_mission(cls, mission: Mission, fleet: Fleet, config: Config | None = None) -> Sequence:
+        """The sequence of ``mission`` over ``fleet``: its law, limits, airframe and duration."""
+        v = mission.vehicle
+        return cls(
+            fleet,
+            Formation(mission),
+            SafetyLimits.from_mission(mission.limits),
+            v.mass_kg,
+            v.gravity_mps2,
+            mission.duration_s,
+            config or Config(),
+        )
 
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:

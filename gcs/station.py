@@ -32,12 +32,10 @@ from rich.live import Live
 from gcs import px4
 from gcs.clock import VehicleClock, WallClock
 from gcs.fleet import Fleet
-from gcs.formation import Formation
 from gcs.link import Addr, Link, Message, Tlog, parse_url
 from gcs.mission import Mission
 from gcs.report import Recorder, status_table
 from gcs.sequence import Config, Sequence
-from gcs.setpoints import SafetyLimits
 
 HEARTBEAT_PERIOD_S = 1.0
 STATUS_PERIOD_S = 0.25  # wall seconds between live-status refreshes
@@ -84,14 +82,9 @@ class Station:
             mission.initial_positions,
             stale_after_s=0.5,
         )
-        v = mission.vehicle
-        self.sequence = Sequence(
+        self.sequence = Sequence.for_mission(
+            mission,
             self.fleet,
-            Formation(mission),
-            SafetyLimits.from_mission(mission.limits),
-            v.mass_kg,
-            v.gravity_mps2,
-            mission.duration_s,
             Config(command=options.command, arm=options.arm),  # type: ignore[arg-type]
         )
         self.recorder = Recorder(

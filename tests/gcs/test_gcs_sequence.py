@@ -11,10 +11,8 @@ from px4_double import Px4Double
 
 from gcs import px4
 from gcs.fleet import Fleet
-from gcs.formation import Formation
 from gcs.mission import Mission, load_mission
 from gcs.sequence import Config, Phase, Sequence, Tick
-from gcs.setpoints import SafetyLimits
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 RATE = 50.0
@@ -34,16 +32,7 @@ class Flight:
             Px4Double(k + 1, east_m=xy[k, 0], north_m=xy[k, 1]) for k in range(mission.n)
         ]
         self.fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
-        v = mission.vehicle
-        self.seq = Sequence(
-            self.fleet,
-            Formation(mission),
-            SafetyLimits.from_mission(mission.limits),
-            v.mass_kg,
-            v.gravity_mps2,
-            mission.duration_s,
-            config or Config(),
-        )
+        self.seq = Sequence.for_mission(mission, self.fleet, config)
         self.ticks: list[Tick] = []
         self.sent_after: dict[int, int] = {}
 
