@@ -158,8 +158,14 @@ async def _demo(
     cmd = [sys.executable, "-m", "sim", "serve", "--mission", str(mission_path)]
     cmd += ["--speed", f"{speed:g}", *sim_args]
     console.print(f"starting the emulator: {' '.join(cmd[1:])}")
+    # Its own session: a terminal Ctrl-C reaches the GCS only, which lands everyone first and
+    # then stops the emulator.
     proc = await asyncio.create_subprocess_exec(
-        *cmd, stdin=asyncio.subprocess.DEVNULL, stdout=sim_log, stderr=asyncio.subprocess.STDOUT
+        *cmd,
+        stdin=asyncio.subprocess.DEVNULL,
+        stdout=sim_log,
+        stderr=asyncio.subprocess.STDOUT,
+        start_new_session=True,
     )
     try:
         fly = asyncio.ensure_future(_fly(mission, options, console))
