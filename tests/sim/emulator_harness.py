@@ -56,7 +56,6 @@ SKIM = {
         "ATTITUDE_TARGET",
         "POSITION_TARGET_LOCAL_NED",
         "SERVO_OUTPUT_RAW",
-        "TIMESYNC",
         "VFR_HUD",
         "GPS_RAW_INT",
     )

@@ -370,3 +370,65 @@ async def test_mavproxy_shows_mode_and_arming(tmp_path) -> None:
         await asyncio.wait_for(proxy.wait(), 15)
         code, _out, err = await emu.stop()
     assert code == 0, err
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(60)
+async def test_params_mission_ping_timesync_and_command_int() -> None:
+    base = free_udp_ports(2)
+    gcs = await open_gcs(base, base + 1)
+    emu = _emu(base, vehicles=1)
+    await emu.start()
+    try:
+        await gcs.until_time(5.0, SPEED)  # booted: ready to arm
+        gcs.send(mav.MAVLink_param_request_list_message(1, 1))
+        n = len(px4.PARAM_DEFAULTS)
+        await gcs.until(lambda: len(gcs.of_type("PARAM_VALUE")) >= n, 5, "every parameter")
+        values = gcs.of_type("PARAM_VALUE")
+        by_name = {v.msg.param_id: v.msg for v in values}
+        assert set(by_name) == set(px4.PARAM_DEFAULTS)
+        assert {v.msg.param_count for v in values} == {len(px4.PARAM_DEFAULTS)}
+        sysid = by_name["MAV_SYS_ID"]
+        assert px4.param_from_wire(sysid.param_value, sysid.param_type) == 1  # bytewise int32
+        gcs.send(
+            mav.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 2.5, px4.MAV_PARAM_TYPE_REAL32)
+        )
+        await gcs.until(lambda: len(gcs.of_type("PARAM_VALUE")) > len(values), 5, "PARAM_SET echo")
+        assert gcs.of_type("PARAM_VALUE")[-1].msg.param_value == 2.5
+        gcs.send(mav.MAVLink_mission_request_list_message(1, 1, mav.MAV_MISSION_TYPE_MISSION))
+        count = await gcs.until(lambda: gcs.of_type("MISSION_COUNT"), 5, "MISSION_COUNT")
+        assert count[0].msg.count == 0
+        gcs.send(mav.MAVLink_ping_message(123456, 7, 0, 0))
+        await gcs.until(
+            lambda: [p for p in gcs.of_type("PING") if p.msg.target_system == 255], 5, "PING answer"
+        )
+        answer = next(p.msg for p in gcs.of_type("PING") if p.msg.target_system == 255)
+        assert (answer.time_usec, answer.seq, answer.target_component) == (123456, 7, 190)
+        own = [p.msg for p in gcs.of_type("PING") if p.msg.target_system == 0]
+        assert own, "PX4 pings at 1 Hz itself"
+        gcs.send(mav.MAVLink_timesync_message(0, 987654321))
+        reply = await gcs.until(
+            lambda: [t.msg for t in gcs.of_type("TIMESYNC") if t.msg.ts1 == 987654321],
+            5,
+            "TIMESYNC answer",
+        )
+        assert reply[0].tc1 > 0  # the vehicle's clock in ns, as PX4 answers
+        # COMMAND_INT goes through the same command handler as COMMAND_LONG.
+        gcs.send(
+            mav.MAVLink_command_int_message(
+                1, 1, 0, mav.MAV_CMD_DO_SET_MODE, 0, 0, 1, 6, 0, 0, 0, 0, 0
+            )
+        )
+        ack = await gcs.until(lambda: gcs.of_type("COMMAND_ACK"), 5, "COMMAND_INT ACK")
+        assert (ack[0].msg.command, ack[0].msg.result) == (mav.MAV_CMD_DO_SET_MODE, 0)
+        await gcs.until(
+            lambda: (
+                gcs.of_type("HEARTBEAT")
+                and gcs.of_type("HEARTBEAT")[-1].msg.custom_mode == px4.Px4Mode.OFFBOARD
+            ),
+            5,
+            "OFFBOARD",
+        )
+    finally:
+        code, _out, err = await emu.stop()
+    assert code == 0, err
