@@ -126,6 +126,8 @@ class Sequence:
     _outside: set[int] = field(default_factory=set)
     _idle_due: float = -np.inf
     _stream_from: float | None = None
+    _to_arm: set[int] = field(default_factory=set)
+    _late: bool = False
 
     @classmethod
     def for_mission(cls, mission: Mission, fleet: Fleet, config: Config | None = None) -> Sequence:
@@ -219,14 +221,19 @@ class Sequence:
             self._await_all(
                 now,
                 elapsed,
+                self.fleet.vehicles,
                 lambda v: v.in_offboard,
                 self.config.mode_timeout_s,
                 "did not enter OFFBOARD",
                 self._start_arming,
             )
         elif phase == Phase.ARM:
-            sent = self._idle_all(now, state)
-            for vehicle in self.fleet.vehicles:
+            if self._late:  # the airborne vehicles hold their initial positions meanwhile
+                target, accel, sent = self._goto(now, state)
+            else:
+                sent = self._idle_all(now, state)
+            arming = [v for v in self.fleet.vehicles if v.sysid in self._to_arm]
+            for vehicle in arming:
                 rejected = vehicle.ack(ARM_DISARM) == px4.AckResult.TEMPORARILY_REJECTED
                 due = now - self._arm_tried.get(vehicle.sysid, now) >= ARM_RETRY_S
                 if rejected and due and not vehicle.armed:
@@ -235,17 +242,21 @@ class Sequence:
             self._await_all(
                 now,
                 elapsed,
+                arming,
                 lambda v: v.armed,
                 self.config.arm_timeout_s,
                 "did not arm",
-                self._start_goto,
+                self._start_formation if self._late else self._start_goto,
             )
         elif phase == Phase.GOTO:
             if self._goto_arrived(now, elapsed, state):
-                # The formation clock starts at 0 on this very tick.
-                self.formation_t0 = now
-                self._enter(Phase.FORMATION, now)
-                phase = Phase.FORMATION
+                waiting = self._waiting_on_ground()
+                if waiting:
+                    target, accel, sent = self._goto(now, state)
+                    self._arm(now, waiting, late=True)
+                else:
+                    self._start_formation(now)
+                    phase = Phase.FORMATION
             elif self.phase == Phase.GOTO:
                 target, accel, sent = self._goto(now, state)
         if phase == Phase.FORMATION:
@@ -296,12 +307,13 @@ class Sequence:
         self,
         now: float,
         elapsed: float,
+        vehicles: list[Vehicle],
         done: Callable[[Vehicle], bool],
         timeout: float,
         what: str,
         then: Callable[[float], None],
     ) -> None:
-        late = [v for v in self.fleet.vehicles if not done(v)]
+        late = [v for v in vehicles if not done(v)]
         if not late:
             then(now)
             return
@@ -316,15 +328,39 @@ class Sequence:
             )
 
     def _start_arming(self, now: float) -> None:
-        for vehicle in self.fleet.vehicles:
+        """Arm the vehicles that fly to their initial positions; those that start the formation
+        on the ground are armed after GOTO (PX4 disarms a vehicle left armed on the ground for
+        COM_DISARM_PRFLT, 10 s). With no one to fly there, arm everyone now."""
+        on_ground = self.fleet.initial_positions[:, 2] < GROUND_HEIGHT_M
+        first = [v for v in self.fleet.vehicles if not on_ground[v.slot]]
+        self._arm(now, first if first else self.fleet.vehicles, late=False)
+
+    def _arm(self, now: float, vehicles: list[Vehicle], late: bool) -> None:
+        self._to_arm = {v.sysid for v in vehicles}
+        self._late = late
+        for vehicle in vehicles:
             self._arm_tried[vehicle.sysid] = now
             vehicle.arm(now)
         self._enter(Phase.ARM, now)
 
+    def _waiting_on_ground(self) -> list[Vehicle]:
+        """Vehicles in OFFBOARD, not yet armed, that were left on the ground for later."""
+        return [
+            v for v in self.fleet.vehicles if not v.armed and not v.released and not v.commanded
+        ]
+
     def _start_goto(self, now: float) -> None:
         for vehicle in self.fleet.vehicles:
-            vehicle.commanded = True
+            vehicle.commanded = vehicle.sysid in self._to_arm
         self._enter(Phase.GOTO, now)
+
+    def _start_formation(self, now: float) -> None:
+        """Everyone armed and in place: the formation clock starts at 0 on this very tick."""
+        for vehicle in self.fleet.vehicles:
+            if vehicle.armed and not vehicle.released:
+                vehicle.commanded = True
+        self.formation_t0 = now
+        self._enter(Phase.FORMATION, now)
 
     def _idle_all(self, now: float, state: FleetState) -> np.ndarray:
         """Ground-idle setpoints to every vehicle at IDLE_RATE_HZ (on the ground nothing needs
@@ -369,7 +405,11 @@ class Sequence:
         norm = np.linalg.norm(a, axis=0)
         a *= np.where(norm > GOTO_ACCEL_MAX, GOTO_ACCEL_MAX / np.where(norm > 0, norm, 1), 1.0)
         a[:, goal[2] < GROUND_HEIGHT_M] = setpoints.ground_idle_accel(self.g)[:, None]
-        accel, sent = self._safe_send(now, a, state, self._commandable(state), None)
+        # Those left on the ground for later keep the setpoint stream PX4 needs to arm them.
+        waiting = np.zeros(self.fleet.n, dtype=bool)
+        waiting[[v.slot for v in self._waiting_on_ground()]] = True
+        mask = self._commandable(state) | (waiting & state.fresh)
+        accel, sent = self._safe_send(now, a, state, mask, None)
         return goal, accel, sent
 
     def _fly_formation(self, now: float, t: float, state: FleetState) -> _Out:

@@ -37,6 +37,8 @@ class Px4Double:
         self.deny_arm = False
         self.silent_streams = False
         self.commands: list[int] = []
+        self.armed_at = math.inf
+        self.took_off = False
 
     # -- bytes both ways
     def _out(self, msg: mavlink.MAVLink_message) -> mavlink.MAVLink_message:
@@ -85,6 +87,7 @@ class Px4Double:
                 result = px4.AckResult.TEMPORARILY_REJECTED
             else:
                 self.armed = msg.param1 == 1.0
+                self.armed_at, self.took_off = t, False
         elif msg.command == 176:
             self.mode = px4.encode_custom_mode(int(msg.param2), int(msg.param3))
         elif msg.command == 21:
@@ -128,6 +131,9 @@ class Px4Double:
             a = np.zeros(3)
         self.v = self.v + a * dt
         self.p = self.p + self.v * dt
+        self.took_off |= self.p[2] < -0.1
+        if self.armed and not self.took_off and t - self.armed_at > 10.0:
+            self.armed = False  # COM_DISARM_PRFLT: armed on the ground without taking off
         if self.p[2] >= 0.0:  # ground
             self.p[2], self.v = 0.0, np.zeros(3)
             if self.armed and self.mode in (px4.Px4Mode.AUTO_LAND, px4.Px4Mode.POSCTL) and t > 1:

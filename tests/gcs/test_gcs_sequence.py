@@ -191,3 +191,18 @@ def test_discovery_gives_slots_in_the_order_autopilots_are_heard() -> None:
     assert (first.sysid, first.slot, second.sysid, second.slot) == (7, 0, 3, 1)
     assert fleet.vehicle_for(9, is_autopilot_heartbeat=True) is None  # all slots taken
     assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is first and fleet.complete()
+
+
+def test_vehicles_starting_on_the_ground_are_armed_after_goto() -> None:
+    """square-pyramid: vehicle 4 starts the formation on the ground. Armed with the others it
+    would sit through GOTO and PX4 would disarm it (COM_DISARM_PRFLT); it is armed after."""
+    mission = load_mission(MISSIONS / "square-pyramid.toml").with_law("improved")
+    flight = Flight(mission.with_duration(10.0))
+    flight.run()
+    assert flight.seq.phase == Phase.DONE, flight.seq.messages
+    assert not any(v.released for v in flight.fleet.vehicles)
+    steps = [m for m in flight.seq.messages if m.startswith("step ")]
+    assert steps[3:7] == ["step goto", "step arm", "step formation", "step land"]
+    assert flight.doubles[3].commands.count(400) == 1
+    assert all(d.commands.count(400) == 1 for d in flight.doubles)  # no re-arming needed
+    assert np.all(flight.formation_errors() < 0.10)
