@@ -42,9 +42,25 @@ def _speed(text: str) -> float:
     return value
 
 
+def _port(text: str) -> int:
+    if not text.isdigit() or not 0 <= int(text) <= 65535:
+        raise argparse.ArgumentTypeError(f"not a UDP port (0-65535): {text!r}")
+    return int(text)
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError("must be >= 0")
+    return value
+
+
 def _address(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
-    if not host or not port.isdigit():
+    if not host or not port.isdigit() or int(port) > 65535:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
     return host, int(port)
 
@@ -70,28 +86,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--local-port",
-        type=int,
+        type=_port,
         default=px4.API_LOCAL_PORT_BASE,
         metavar="PORT",
         help="vehicle i binds PORT+i (default 14580, PX4's)",
     )
     p.add_argument(
         "--remote-port",
-        type=int,
+        type=_port,
         default=px4.API_REMOTE_PORT_BASE,
         metavar="PORT",
         help="vehicle i sends to PORT+i (default 14540, PX4's)",
     )
     p.add_argument(
         "--remote-port-max",
-        type=int,
+        type=_port,
         default=px4.API_REMOTE_PORT_MAX,
         metavar="PORT",
         help="cap of the remote port (default 14549 like PX4)",
     )
     p.add_argument(
         "--shared-port",
-        type=int,
+        type=_port,
         default=None,
         metavar="PORT",
         help="all vehicles on one UDP port, told apart by system id",
@@ -113,14 +129,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--noise",
-        type=float,
+        type=_non_negative,
         default=0.0,
         metavar="SIGMA",
         help="sensor noise on position (m) and velocity (m/s); default off",
     )
     p.add_argument(
         "--wind",
-        type=float,
+        type=_non_negative,
         default=0.0,
         metavar="SIGMA",
         help="gust acceleration sigma (m/s^2); default off",
@@ -134,7 +150,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--control-port",
-        type=int,
+        type=_port,
         default=None,
         metavar="PORT",
         help="UDP port on --bind taking JSON fault commands at run time",
@@ -243,6 +259,8 @@ def run(args: argparse.Namespace) -> int:
     """Start the emulator; returns the process exit code."""
     try:
         positions, sysids = _positions(args)
+        if args.shared_port is None and args.local_port + len(sysids) - 1 > 65535:
+            raise ValueError(f"--local-port {args.local_port} + {len(sysids)} vehicles > 65535")
         options = FleetOptions(
             reference=tuple(args.home),
             seed=args.seed,  # type: ignore[arg-type]

@@ -293,6 +293,16 @@ def test_user_mistakes_give_one_line_not_a_traceback() -> None:
     ):
         code, err = _run_cli(*args, "--local-port", str(base + 1), "--duration", "1")
         assert code == 2 and "Traceback" not in err, (args, err)
+    for args in (
+        ["--local-port", "70000"],
+        ["--local-port", "65534", "--vehicles", "3"],
+        ["--noise", "-1"],
+        ["--shared-port", "65536"],
+    ):
+        code, err = _run_cli("--vehicles", "1", "--duration", "1", *args)
+        # argparse's usage lines, then the one error line; ours: just the error line.
+        assert code == 2 and "Traceback" not in err, (args, err)
+        assert "error: " in err.strip().splitlines()[-1], (args, err)
 
 
 @pytest.mark.asyncio
