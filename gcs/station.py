@@ -36,6 +36,7 @@ from gcs.link import Addr, Link, Message, Tlog, parse_url
 from gcs.mission import Mission
 from gcs.report import Recorder, status_table
 from gcs.sequence import Config, Sequence
+from gcs.vehicle import Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0
 STATUS_PERIOD_S = 0.25  # wall seconds between live-status refreshes
@@ -113,20 +114,24 @@ class Station:
         self.routes[sysid] = (link, addr)
         self.clock.observe(msg)
         vehicle.handle(msg, self.clock.now())
-        self._flush()
+        self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
+
+    def _flush_vehicle(self, vehicle: Vehicle) -> None:
+        """Send what one vehicle queued and print its notices."""
+        out, notices = vehicle.drain()
+        route = self.routes.get(vehicle.sysid)
+        if route is not None:
+            link, addr = route
+            for msg in out:
+                link.send(msg, addr)
+        for notice in notices:
+            style = {"info": "", "warning": "yellow", "error": "bold red"}[notice.level]
+            self.console.print(f"[{style}]{notice}[/]" if style else str(notice))
 
     def _flush(self) -> None:
         """Send every queued message and print every notice."""
         for vehicle in self.fleet.vehicles:
-            out, notices = vehicle.drain()
-            route = self.routes.get(vehicle.sysid)
-            if route is not None:
-                link, addr = route
-                for msg in out:
-                    link.send(msg, addr)
-            for notice in notices:
-                style = {"info": "", "warning": "yellow", "error": "bold red"}[notice.level]
-                self.console.print(f"[{style}]{notice}[/]" if style else str(notice))
+            self._flush_vehicle(vehicle)
         for text in self.sequence.messages:
             self.console.print(f"[bold]{text}[/]")
         self.sequence.messages.clear()
