@@ -18,7 +18,6 @@ ENV PATH=/opt/formation/bin:$PATH \
     NUMBA_CACHE_DIR=/opt/formation/numba-cache \
     PYTHONUNBUFFERED=1
 WORKDIR /work
-# Compile the numerical core once, at build time, so containers start flying at once.
-RUN formation-sim study missions/tetrahedron.toml --adjacency constant --duration 0.01 \
-      --no-figures --out /tmp/warm > /dev/null && rm -rf /tmp/warm
+# Compile every numba kernel once, at build time, so containers answer at once.
+RUN python -m sim.warmup
 CMD ["formation-gcs", "--help"]

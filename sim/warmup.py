@@ -1,0 +1,32 @@
+"""Compile every numba kernel that ``serve``, ``fly`` and ``study`` run, without opening a socket:
+``python -m sim.warmup``. Images run it at build time (the Dockerfile) so that a fresh container
+answers at once instead of compiling for tens of seconds while a ground station waits for its
+first HEARTBEAT."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gcs.formation import Formation
+from gcs.mission import load_mission
+from sim import study
+from sim.fleet import Fleet, FleetOptions
+
+MISSION = Path(__file__).resolve().parent.parent / "missions" / "tetrahedron.toml"
+
+
+def main(mission_path: Path = MISSION) -> None:
+    mission = load_mission(mission_path)
+    Fleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
+    n = mission.n
+    for law in ("paper", "improved"):
+        m = mission.with_law(law)
+        study.run(m.with_duration(0.01))
+        p = np.ascontiguousarray(m.initial_positions.T)
+        Formation(m).commands(0.0, p, np.zeros_like(p), np.zeros_like(p), np.ones(n, bool))
+
+
+if __name__ == "__main__":
+    main()
