@@ -231,8 +231,9 @@ async def test_mission_flies_converges_and_lands(
         fleet_ratio = np.sqrt(np.mean(ours**2)) / np.sqrt(np.mean(ref**2))
         assert 0.8 <= fleet_ratio <= 1.2, (ours, ref)
         assert np.all(np.abs(ours / ref - 1.0) <= 0.3), (ours, ref)
-    # Vehicle clock: 99 % of the ticks run within one control period of their deadline.
-    assert report["tick_jitter_ms"]["p99"] <= 1000.0 / report["rate_hz"]
+    # Vehicle clock: time advances in the emulator's 10 ms control ticks, so 99 % of the ticks
+    # run within one control period plus one of those of their deadline.
+    assert report["tick_jitter_ms"]["p99"] <= 1000.0 / report["rate_hz"] + 10.0
 
 
 @pytest.mark.asyncio
