@@ -2,12 +2,15 @@
 
 CONNECT   every vehicle's heartbeat, pre-arm health (SYS_STATUS PREARM_CHECK), position and
           attitude, hover thrust (attitude command), geodetic origin (or the mission's offsets)
-STREAM    ground-idle setpoints for at least ``stream_s`` (PX4 refuses to arm in OFFBOARD
-          until setpoints arrive, FACTS.md)
+STREAM    ground-idle setpoints (20 Hz) for at least ``stream_s`` (PX4 refuses to arm in
+          OFFBOARD until setpoints arrive, FACTS.md)
 OFFBOARD  DO_SET_MODE(1, 6) to all, until every heartbeat says OFFBOARD
-ARM       ARM (400, p1 = 1) to all, retried while PX4 answers TEMPORARILY_REJECTED
+ARM       ARM (400, p1 = 1), retried while PX4 answers TEMPORARILY_REJECTED, to the vehicles
+          that fly to their initial positions (to all if every one starts on the ground)
 GOTO      a PD flight to the mission's initial positions (Tables 3-5); vehicles whose initial
-          height is ~0 stay on the ground until the law lifts them
+          height is ~0 stay on the ground, disarmed, on the setpoint stream
+ARM       (again, only if some stayed on the ground) arm those now: PX4 disarms a vehicle
+          armed on the ground for COM_DISARM_PRFLT without taking off; the others hold
 FORMATION the formation law at ``rate_hz`` for the mission's duration; the formation clock
           starts at 0 here
 LAND      NAV_LAND to every vehicle still commanded, until all of them are disarmed
