@@ -59,9 +59,6 @@ class Fleet:
     def vehicles(self) -> list[Vehicle]:
         return [v for v in self.slots if v is not None]
 
-    def complete(self) -> bool:
-        return None not in self.slots
-
     def place(self, use_geodetic: bool = True) -> str:
         """Fix the shared frame from the vehicles' origins (or the mission); returns the source."""
         origins = [v.origin if v is not None and use_geodetic else None for v in self.slots]

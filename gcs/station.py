@@ -204,6 +204,8 @@ class Station:
             "released": [v.sysid for v in self.fleet.vehicles if v.released],
             "landed_disarmed": all(not v.armed for v in self.fleet.vehicles),
             "malformed_datagrams": sum(link.malformed for link in self.links),
+            "messages_received": sum(link.received for link in self.links),
+            "messages_sent": sum(link.sent for link in self.links),
             "foreign_messages": self.foreign,
             "overruns": self.overruns,
         }

@@ -190,7 +190,8 @@ def test_discovery_gives_slots_in_the_order_autopilots_are_heard() -> None:
     assert first is not None and second is not None
     assert (first.sysid, first.slot, second.sysid, second.slot) == (7, 0, 3, 1)
     assert fleet.vehicle_for(9, is_autopilot_heartbeat=True) is None  # all slots taken
-    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is first and fleet.complete()
+    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is first
+    assert fleet.slots == [first, second]
 
 
 def test_vehicles_starting_on_the_ground_are_armed_after_goto() -> None:
