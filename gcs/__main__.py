@@ -20,14 +20,14 @@ from typing import Any
 from rich.console import Console
 
 from gcs import __version__
+from gcs.bundled import missions_dir
 from gcs.link import LinkError, load_signing_key, parse_url
 from gcs.mission import Mission, MissionError, load_mission
 from gcs.report import report_table
 from gcs.setpoints import COMMAND_KINDS
 from gcs.station import Options, Station
 
-MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
-DEFAULT_DEMO_MISSION = MISSIONS_DIR / "cube.toml"
+DEFAULT_DEMO_MISSION = missions_dir() / "cube.toml"
 LAWS = ("paper", "literal", "improved")
 
 

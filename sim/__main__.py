@@ -10,15 +10,14 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 import sim
+from gcs.bundled import missions_dir
 from gcs.mission import Mission, MissionError, load_mission
-
-MISSIONS_DIR = Path(__file__).resolve().parent.parent / "missions"
 
 
 def _missions(names: list[str]) -> list[Path]:
     if names:
         return [Path(n) for n in names]
-    return sorted(MISSIONS_DIR.glob("*.toml"))
+    return sorted(missions_dir().glob("*.toml"))
 
 
 def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -80,7 +79,7 @@ def study(args: argparse.Namespace, console: Console) -> int:
         console.print(str(exc), style="red", markup=False, highlight=False)
         return 2
     if not missions:
-        console.print(f"[red]no mission files found in {MISSIONS_DIR}")
+        console.print(f"[red]no mission files found in {missions_dir()}")
         return 2
     total = sum(round(m.duration_s / m.run.step_s) + 1 for m in missions)
     results = []

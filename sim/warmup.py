@@ -5,20 +5,17 @@ first HEARTBEAT."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
+from gcs.bundled import missions_dir
 from gcs.formation import Formation
 from gcs.mission import load_mission
 from sim import study
 from sim.fleet import Fleet, FleetOptions
 
-MISSION = Path(__file__).resolve().parent.parent / "missions" / "tetrahedron.toml"
 
-
-def main(mission_path: Path = MISSION) -> None:
-    mission = load_mission(mission_path)
+def main() -> None:
+    mission = load_mission(missions_dir() / "tetrahedron.toml")
     Fleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
     n = mission.n
     for law in ("paper", "improved"):

@@ -24,6 +24,8 @@ def test_wheel_builds_with_python_m_build(tmp_path):
     (wheel,) = tmp_path.glob("formation_gcs-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "gcs/law.py" in names and "sim/dynamics.py" in names
+    # the shipped missions travel with the wheel (gcs.bundled finds them once installed)
+    assert any(n.endswith("data/share/formation-gcs/missions/cube.toml") for n in names)
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(entry_points).decode()
     assert "formation-gcs = gcs.__main__:main" in text
