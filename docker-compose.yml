@@ -2,6 +2,7 @@
 # SITL's ports).   MISSION=missions/octahedron.toml docker compose up --abort-on-container-exit
 # The GCS flies the mission, writes flight.tlog, ticks.csv and report.json into ./logs, prints the
 # report and exits; --abort-on-container-exit then stops the emulator and returns the GCS's code.
+# The GCS follows the emulator's clock (--clock vehicle), so a busy host cannot skew the mission.
 version: "3.8"
 
 x-image: &image ${FORMATION_IMAGE:-formation-gcs:local}
@@ -31,5 +32,5 @@ services:
       - ./missions:/work/missions:ro
       - ${LOGS:-./logs}:/logs
     command: >-
-      formation-gcs fly ${MISSION:-missions/cube.toml} --time-scale ${SPEED:-1}
-      --command ${COMMAND:-acceleration} --log /logs --no-status
+      formation-gcs fly ${MISSION:-missions/cube.toml} --clock vehicle
+      --time-scale ${SPEED:-1} --command ${COMMAND:-acceleration} --log /logs --no-status

@@ -244,8 +244,10 @@ class Run(_Strict):
 class GroundStation(_Strict):
     """How the ground station maps and commands the vehicles."""
 
-    sysids: list[Annotated[int, Field(ge=1, le=255)]] | None = Field(
-        None, description="MAVLink system id per slot; default slot i -> i + 1"
+    sysids: list[Annotated[int, Field(ge=1, le=254)]] | None = Field(
+        None,
+        description="MAVLink system id per slot (1-254; 255 is the ground station's); "
+        "default slot i -> i + 1",
     )
     assign: Literal["sysid", "discovery"] = Field(
         "sysid", description="map slots to sysids as listed, or in order of discovery"
@@ -287,6 +289,11 @@ class Mission(_Strict):
         ):
             if len(rows) != n:
                 raise _KeyError(key, f"expected {n} entries (one per vehicle), got {len(rows)}")
+        if self.gcs.sysids is None and n > 254:
+            raise _KeyError(
+                "gcs.sysids",
+                f"{n} vehicles need explicit system ids: the default i + 1 ends at 254",
+            )
         if self.gcs.sysids is not None:
             if len(self.gcs.sysids) != n:
                 raise _KeyError(

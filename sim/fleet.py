@@ -106,9 +106,19 @@ class Fleet:
         """Compile the numba kernels (seconds on a cold cache) before the clock starts, so the
         first ticks are not late; the state is left untouched."""
         opts = self.options
-        advance(
-            self.x.copy(),
-            self.ref.copy(),
+        self._advance(self.x.copy(), self.ref.copy(), 0, self._gust)
+        thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
+        zero = np.zeros((3, self.n))
+        position_control(zero, zero, zero, zero, zero, zero, zero, opts.control_dt, self._gains)
+
+    def _advance(
+        self, x: np.ndarray, ref: np.ndarray, steps: int, accel_ext: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``steps`` physics steps of every vehicle (sim.plant.advance) from ``x``, ``ref``."""
+        opts = self.options
+        return advance(
+            x,
+            ref,
             self.eta_cmd,
             self.u1,
             opts.airframe,
@@ -116,12 +126,9 @@ class Fleet:
             opts.reference_omega,
             opts.reference_zeta,
             opts.physics_dt,
-            0,
-            self._gust,
+            steps,
+            accel_ext,
         )
-        thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
-        zero = np.zeros((3, self.n))
-        position_control(zero, zero, zero, zero, zero, zero, zero, opts.control_dt, self._gains)
 
     # ------------------------------------------------------------------ input
     def receive(self, i: int, msg: Any) -> list[tuple[int, bytes]]:
@@ -160,19 +167,7 @@ class Fleet:
                 out += self._outgoing(i, self.faces[i].statustexts(texts))
         self._control(tel)
         steps = round(opts.control_dt / opts.physics_dt)
-        self.x, self.ref, self.contact = advance(
-            self.x,
-            self.ref,
-            self.eta_cmd,
-            self.u1,
-            opts.airframe,
-            self.att_gains,
-            opts.reference_omega,
-            opts.reference_zeta,
-            opts.physics_dt,
-            steps,
-            self._wind(),
-        )
+        self.x, self.ref, self.contact = self._advance(self.x, self.ref, steps, self._wind())
         self.t = round(self.t + opts.control_dt, 9)
         self._accel = (self.x[3:6] - self._vel_prev) / opts.control_dt
         self._vel_prev = self.x[3:6].copy()

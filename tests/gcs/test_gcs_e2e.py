@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import pytest_asyncio
 from rich.console import Console
+from udp_ports import free_udp_ports
 
 from gcs.mission import Mission, load_mission
 from gcs.sequence import Phase
@@ -42,29 +43,6 @@ def speed_for(mission: Mission) -> float:
 pytestmark = pytest.mark.slow
 
 
-def free_base(n: int) -> int:
-    """A port p with p .. p + n - 1 free on 127.0.0.1 (UDP)."""
-    for _ in range(50):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            probe.bind(("127.0.0.1", 0))
-            base = int(probe.getsockname()[1])
-        if base + n >= 65000:
-            continue
-        socks = []
-        try:
-            for port in range(base, base + n):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
-
-
 class Emulator:
     """``python -m sim serve`` for one mission on private ports, with a fault control port."""
 
@@ -74,9 +52,9 @@ class Emulator:
         self.path = path
         self.extra = extra
         self.shared = shared
-        self.vehicle_base = free_base(self.n)
-        self.gcs_base = free_base(self.n)
-        self.control_port = free_base(1)
+        self.vehicle_base = free_udp_ports(self.n)
+        self.gcs_base = free_udp_ports(self.n)
+        self.control_port = free_udp_ports(1)
         self.proc: asyncio.subprocess.Process | None = None
         self.output: list[str] = []
 

@@ -24,24 +24,6 @@ from pymavlink.dialects.v20 import common as mav
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def free_udp_ports(count: int) -> int:
-    """A base port with ``count`` consecutive free UDP ports on 127.0.0.1."""
-    for base in range(23000 + (os.getpid() % 200) * 50, 60000, 97):
-        socks = []
-        try:
-            for k in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP ports")
-
-
 # High-rate streams the tests only count: recognised from the MAVLink 2 header without a full
 # decode, so the test process keeps up with the emulator at --speed > 1 on a loaded machine.
 SKIM = {
@@ -201,6 +183,22 @@ class Emulator:
         self.banner = line.decode()
         if not self.banner.startswith("sim serve:"):
             raise AssertionError(f"emulator did not start: {self.banner!r} {self._err()}")
+
+    @classmethod
+    def single(cls, base: int, speed: float) -> Emulator:
+        """One vehicle binding ``base + 1`` and talking to a ground station on ``base``."""
+        return cls(
+            "--vehicles",
+            "1",
+            "--speed",
+            str(speed),
+            "--local-port",
+            str(base + 1),
+            "--remote-port",
+            str(base),
+            "--remote-port-max",
+            str(base),
+        )
 
     def _err(self) -> str:
         self._stderr.seek(0)

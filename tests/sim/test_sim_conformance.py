@@ -24,12 +24,12 @@ import pytest
 from emulator_harness import (
     Emulator,
     dedup,
-    free_udp_ports,
     heartbeat_states,
     is_subsequence,
     message,
     open_gcs,
 )
+from udp_ports import free_udp_ports
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "px4"
 SPEED = 3.0
@@ -45,18 +45,7 @@ async def _replay(name: str) -> tuple[dict, object, float | None]:
     data = _load(name)
     base = free_udp_ports(2)
     gcs = await open_gcs(base, base + 1)
-    emu = Emulator(
-        "--vehicles",
-        "1",
-        "--speed",
-        str(SPEED),
-        "--local-port",
-        str(base + 1),
-        "--remote-port",
-        str(base),
-        "--remote-port-max",
-        str(base),
-    )
+    emu = Emulator.single(base, SPEED)
     await emu.start()
     last_setpoint = None
     integral = 0.0

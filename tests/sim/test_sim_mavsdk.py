@@ -16,13 +16,14 @@ import socket
 import time
 
 import pytest
-from emulator_harness import Emulator, free_udp_ports
+from emulator_harness import Emulator
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode
+from udp_ports import free_udp_ports
 
 SPEED = 2.0
 
@@ -43,18 +44,7 @@ async def _poll(get, cond, timeout: float, what: str):
 @pytest.mark.timeout(120)
 async def test_mavsdk_flies_the_emulator() -> None:
     base = free_udp_ports(2)
-    emu = Emulator(
-        "--vehicles",
-        "1",
-        "--speed",
-        str(SPEED),
-        "--local-port",
-        str(base + 1),
-        "--remote-port",
-        str(base),
-        "--remote-port-max",
-        str(base),
-    )
+    emu = Emulator.single(base, SPEED)
     await emu.start()
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     mavsdk = Mavsdk(config)
@@ -130,18 +120,7 @@ async def test_mavsdk_grpc_server_flies_the_emulator() -> None:
     from mavsdk_grpc.telemetry import FlightMode as GrpcFlightMode
 
     base = free_udp_ports(2)
-    emu = Emulator(
-        "--vehicles",
-        "1",
-        "--speed",
-        str(SPEED),
-        "--local-port",
-        str(base + 1),
-        "--remote-port",
-        str(base),
-        "--remote-port-max",
-        str(base),
-    )
+    emu = Emulator.single(base, SPEED)
     await emu.start()
     drone = grpc.System(port=_free_tcp_port())
     try:

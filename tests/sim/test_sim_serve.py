@@ -12,8 +12,9 @@ import socket
 import sys
 
 import pytest
-from emulator_harness import ROOT, Emulator, free_udp_ports, open_gcs
+from emulator_harness import ROOT, Emulator, open_gcs
 from pymavlink.dialects.v20 import common as mav
+from udp_ports import free_udp_ports
 
 from gcs import px4
 
