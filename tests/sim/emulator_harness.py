@@ -185,11 +185,11 @@ class Emulator:
             raise AssertionError(f"emulator did not start: {self.banner!r} {self._err()}")
 
     @classmethod
-    def single(cls, base: int, speed: float) -> Emulator:
-        """One vehicle binding ``base + 1`` and talking to a ground station on ``base``."""
+    def at(cls, base: int, speed: float, *extra: str, vehicles: int = 1) -> Emulator:
+        """Vehicles binding ``base + 1 + i``, all talking to a ground station on ``base``."""
         return cls(
             "--vehicles",
-            "1",
+            str(vehicles),
             "--speed",
             str(speed),
             "--local-port",
@@ -198,6 +198,7 @@ class Emulator:
             str(base),
             "--remote-port-max",
             str(base),
+            *extra,
         )
 
     def _err(self) -> str:

@@ -45,7 +45,7 @@ async def _replay(name: str) -> tuple[dict, object, float | None]:
     data = _load(name)
     base = free_udp_ports(2)
     gcs = await open_gcs(base, base + 1)
-    emu = Emulator.single(base, SPEED)
+    emu = Emulator.at(base, SPEED)
     await emu.start()
     last_setpoint = None
     integral = 0.0

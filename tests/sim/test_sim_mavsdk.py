@@ -44,7 +44,7 @@ async def _poll(get, cond, timeout: float, what: str):
 @pytest.mark.timeout(120)
 async def test_mavsdk_flies_the_emulator() -> None:
     base = free_udp_ports(2)
-    emu = Emulator.single(base, SPEED)
+    emu = Emulator.at(base, SPEED)
     await emu.start()
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     mavsdk = Mavsdk(config)
@@ -120,7 +120,7 @@ async def test_mavsdk_grpc_server_flies_the_emulator() -> None:
     from mavsdk_grpc.telemetry import FlightMode as GrpcFlightMode
 
     base = free_udp_ports(2)
-    emu = Emulator.single(base, SPEED)
+    emu = Emulator.at(base, SPEED)
     await emu.start()
     drone = grpc.System(port=_free_tcp_port())
     try:

@@ -22,19 +22,7 @@ SPEED = 5.0
 
 
 def _emu(base: int, *extra: str, vehicles: int = 1, speed: float = SPEED) -> Emulator:
-    return Emulator(
-        "--vehicles",
-        str(vehicles),
-        "--speed",
-        str(speed),
-        "--local-port",
-        str(base + 1),
-        "--remote-port",
-        str(base),
-        "--remote-port-max",
-        str(base),
-        *extra,
-    )
+    return Emulator.at(base, speed, *extra, vehicles=vehicles)
 
 
 def _count(gcs, kind: str, t0: float, t1: float, sysid: int = 1) -> int:
