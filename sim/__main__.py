@@ -12,6 +12,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 import sim
 from gcs.bundled import missions_dir
 from gcs.mission import Mission, MissionError, load_mission
+from sim import serve
 
 
 def _missions(names: list[str]) -> list[Path]:
@@ -116,18 +117,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--version", action="version", version=f"%(prog)s {sim.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     _study_parser(sub)
-    try:
-        from sim import serve
-    except ImportError:  # the emulator is optional until it lands
-        serve = None  # type: ignore[assignment]
-    if serve is not None:
-        serve.add_arguments(sub.add_parser("serve", help="run the MAVLink emulator"))
+    serve.add_arguments(sub.add_parser("serve", help="run the MAVLink emulator"))
     args = parser.parse_args(argv)
     # Tables are wide; keep them whole when the output is a file or a pipe.
     console = Console() if sys.stdout.isatty() else Console(width=180)
     if args.command == "study":
         return study(args, console)
-    return int(serve.run(args))  # type: ignore[union-attr]
+    return int(serve.run(args))
 
 
 if __name__ == "__main__":
