@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import shlex
 import shutil
@@ -13,6 +12,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from processes import stop_group
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text()
@@ -92,10 +92,4 @@ def test_fly_real_vehicles_section_against_the_emulator(tmp_path):
         assert all(v["final_pos_err_m"] < 0.10 for v in report["vehicles"]), report
     finally:
         for proc in procs:
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGINT)
-                try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait(10)
+            stop_group(proc, signal.SIGINT, 30)

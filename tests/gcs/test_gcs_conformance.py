@@ -18,14 +18,8 @@ from gcs import placement, px4
 from gcs.vehicle import Vehicle
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "gcs"
-SCENARIOS = (
-    "commands",
-    "offboard_position",
-    "offboard_loss",
-    "offboard_attitude",
-    "two_vehicles",
-    "four_vehicles",
-)
+# every capture slice extract.py wrote (one .tlog beside its .expected.json)
+SCENARIOS = tuple(sorted(p.stem for p in FIXTURES.glob("*.tlog")))
 
 
 def replay(name: str) -> tuple[dict[int, Vehicle], dict[int, list], dict[int, list], list]:

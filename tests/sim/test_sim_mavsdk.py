@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import socket
 import time
+from typing import Any
 
 import pytest
 from emulator_harness import Emulator
@@ -40,6 +41,19 @@ async def _poll(get, cond, timeout: float, what: str):
         await asyncio.sleep(0.05)  # polling MAVSDK's cached telemetry, not synchronising
 
 
+def _health_all_ok(h: Any) -> bool:
+    """MAVSDK's "health all OK" (both flavours have the same Health fields)."""
+    return bool(
+        h.is_gyrometer_calibration_ok
+        and h.is_accelerometer_calibration_ok
+        and h.is_magnetometer_calibration_ok
+        and h.is_local_position_ok
+        and h.is_global_position_ok
+        and h.is_home_position_ok
+        and h.is_armable
+    )
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(120)
 async def test_mavsdk_flies_the_emulator() -> None:
@@ -59,15 +73,7 @@ async def test_mavsdk_flies_the_emulator() -> None:
         )
         health = await _poll(
             telemetry.health,
-            lambda h: (
-                h.is_gyrometer_calibration_ok
-                and h.is_accelerometer_calibration_ok
-                and h.is_magnetometer_calibration_ok
-                and h.is_local_position_ok
-                and h.is_global_position_ok
-                and h.is_home_position_ok
-                and h.is_armable
-            ),
+            _health_all_ok,
             30.0,
             "health all OK",
         )
@@ -128,15 +134,7 @@ async def test_mavsdk_grpc_server_flies_the_emulator() -> None:
         await _first(drone.core.connection_state(), lambda s: s.is_connected, 30, "connection")
         await _first(
             drone.telemetry.health(),
-            lambda h: (
-                h.is_gyrometer_calibration_ok
-                and h.is_accelerometer_calibration_ok
-                and h.is_magnetometer_calibration_ok
-                and h.is_local_position_ok
-                and h.is_global_position_ok
-                and h.is_home_position_ok
-                and h.is_armable
-            ),
+            _health_all_ok,
             30,
             "health all OK",
         )
