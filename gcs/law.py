@@ -122,16 +122,38 @@ def sqrt_surface(xi: float, xi0: float) -> tuple[float, float]:
 
 
 @jit
-def limit_acceleration(
-    ax: float, ay: float, az: float, params: LawParams
+def limit_thrust(
+    ax: float,
+    ay: float,
+    az: float,
+    g: float,
+    f_min: float,
+    f_max: float,
+    tilt_max: float,
+    xy_margin: float,
 ) -> tuple[float, float, float]:
-    """Clip a commanded acceleration to the thrust range and tilt limit, vertical first."""
-    hi = params.thrust_max / params.m
-    fz = min(max(az + params.g, params.thrust_min / params.m), hi)
-    h_max = min(fz * np.tan(params.tilt_max), np.sqrt(max(hi * hi - fz * fz, 0.0)))
+    """Clip a commanded acceleration (gravity excluded) so the specific thrust f = a + g e_z
+    stays within [f_min, f_max] and ``tilt_max``: vertical first, but ``xy_margin`` of f_max
+    stays reserved for the horizontal part (PX4's MPC_THR_XY_MARG; 0 reserves nothing)."""
     h = np.sqrt(ax * ax + ay * ay)
+    reserved = min(h, xy_margin * f_max)
+    fz = min(max(az + g, f_min), np.sqrt(f_max * f_max - reserved * reserved))
+    h_max = min(fz * np.tan(tilt_max), np.sqrt(max(f_max * f_max - fz * fz, 0.0)))
     scale = h_max / h if h > h_max else 1.0
-    return ax * scale, ay * scale, fz - params.g
+    return ax * scale, ay * scale, fz - g
+
+
+@jit
+def limit_thrust_vectors(
+    acc: np.ndarray, g: float, f_min: float, f_max: float, tilt_max: float, xy_margin: float
+) -> np.ndarray:
+    """:func:`limit_thrust` for every column of ``acc`` (3, N)."""
+    out = np.empty_like(acc)
+    for i in range(acc.shape[1]):
+        out[0, i], out[1, i], out[2, i] = limit_thrust(
+            acc[0, i], acc[1, i], acc[2, i], g, f_min, f_max, tilt_max, xy_margin
+        )
+    return out
 
 
 @jit
@@ -208,7 +230,16 @@ def position_law(
                 # Eqs. 13, 18, 19: -e1_dot + x_d2_dot - k2 sgn - sum a e_d_dot
                 acc[k, i] = -e1_dot + (ad[k, i] - k1 * e1_dot) - k2 * sw - cd[k, i]
         if improved:
-            ax, ay, az = limit_acceleration(acc[0, i], acc[1, i], acc[2, i], params)
+            ax, ay, az = limit_thrust(
+                acc[0, i],
+                acc[1, i],
+                acc[2, i],
+                params.g,
+                params.thrust_min / params.m,
+                params.thrust_max / params.m,
+                params.tilt_max,
+                0.0,
+            )
             acc[0, i], acc[1, i], acc[2, i] = ax, ay, az
             fz = az + params.g
             u1[i] = params.m * np.sqrt(ax * ax + ay * ay + fz * fz)

@@ -34,7 +34,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, px4
+from gcs import frames, law, px4
 
 CommandKind = Literal["attitude", "acceleration", "velocity"]
 COMMAND_KINDS: tuple[CommandKind, ...] = ("attitude", "acceleration", "velocity")
@@ -90,14 +90,14 @@ def limit_thrust_vector(accel: np.ndarray, g: float, lim: SafetyLimits) -> np.nd
     PX4's allocation (PositionControl, MPC_THR_XY_MARG): vertical first, but up to a margin of
     the maximum thrust stays reserved for the horizontal part, so a saturated climb still steers.
     """
-    f = accel + np.array([[0.0], [0.0], [g]])
-    f_max = lim.max_thrust_to_weight * g
-    h = np.hypot(f[0], f[1])
-    reserved = np.minimum(h, px4.PARAM_DEFAULTS["MPC_THR_XY_MARG"][1] * f_max)
-    fz = np.clip(f[2], lim.min_thrust_to_weight * g, np.sqrt(f_max**2 - reserved**2))
-    h_max = np.minimum(fz * np.tan(lim.max_tilt_rad), np.sqrt(np.maximum(f_max**2 - fz**2, 0.0)))
-    scale = np.where(h > h_max, h_max / np.where(h > 0, h, 1.0), 1.0)
-    return np.stack([f[0] * scale, f[1] * scale, fz - g])
+    return law.limit_thrust_vectors(
+        np.ascontiguousarray(accel, dtype=float),
+        g,
+        lim.min_thrust_to_weight * g,
+        lim.max_thrust_to_weight * g,
+        lim.max_tilt_rad,
+        px4.PARAM_DEFAULTS["MPC_THR_XY_MARG"][1],
+    )
 
 
 def separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from gcs import law
 from gcs.bundled import missions_dir
 from gcs.formation import Formation
 from gcs.mission import load_mission
@@ -18,11 +19,12 @@ def main() -> None:
     mission = load_mission(missions_dir() / "tetrahedron.toml")
     Fleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
     n = mission.n
-    for law in ("paper", "improved"):
-        m = mission.with_law(law)
+    for name in ("paper", "improved"):
+        m = mission.with_law(name)
         study.run(m.with_duration(0.01))
         p = np.ascontiguousarray(m.initial_positions.T)
         Formation(m).commands(0.0, p, np.zeros_like(p), np.zeros_like(p), np.ones(n, bool))
+    law.limit_thrust_vectors(np.zeros((3, n)), 9.81, 1.0, 19.6, 0.6, 0.3)  # the GCS safety layer
 
 
 if __name__ == "__main__":
