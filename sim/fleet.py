@@ -76,9 +76,8 @@ class Fleet:
         self.t = 0.0
         self.origins = np.array(positions_enu, dtype=float).reshape(n, 3)
         self.origins[:, 2] = 0.0  # everyone boots on the ground
-        # Facing north (NED yaw 0) like a fresh SITL boot: psi_ENU = pi / 2.
-        attitudes = np.zeros((n, 3))
-        attitudes[:, 2] = math.pi / 2
+        # Level and facing north (NED yaw 0), like a fresh SITL boot.
+        attitudes = frames.euler_enu_ned(np.zeros((n, 3)))
         self.x = initial_state(self.origins, attitudes)
         self.ref = new_reference(self.x[6:9].copy())
         self.eta_cmd = self.x[6:9].copy()
