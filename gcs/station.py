@@ -140,11 +140,12 @@ class Station:
         msg = mavlink.MAVLink_heartbeat_message(
             px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, px4.SystemStatus.ACTIVE, 3
         )
-        for link, addr in {(lk, a) for lk, a in self.routes.values()}:
+        # Once to every address a vehicle spoke from, and once to every link with one fixed peer
+        # (udpout, TCP, serial), heard from or not: PX4 learns where we are from our heartbeat.
+        targets = {(lk, None if lk.point_to_point else a) for lk, a in self.routes.values()}
+        targets |= {(lk, None) for lk in self.links if lk.point_to_point}
+        for link, addr in targets:
             link.send(msg, addr)
-        for link in self.links:
-            if link.endpoint.scheme == "udpout":
-                link.send(msg)  # udpout: PX4 learns where we are from our heartbeat
 
     def _interrupt(self) -> None:
         self._interrupts += 1

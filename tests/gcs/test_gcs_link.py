@@ -11,18 +11,25 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
+from udp_ports import free_udp_ports
 
 from gcs import px4
-from gcs.link import Link, LinkError, Tlog, load_signing_key, parse_url, signing_timestamp
+from gcs.link import (
+    Endpoint,
+    Link,
+    LinkError,
+    Tlog,
+    load_signing_key,
+    parse_url,
+    signing_timestamp,
+)
 from gcs.vehicle import Vehicle
 
 KEY = bytes(range(32))
 
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_udp_ports(1)
 
 
 class Inbox:
@@ -56,11 +63,59 @@ def raw_packet(msg: mavlink.MAVLink_message, sysid: int = 1, key: bytes | None =
     return bytes(msg.pack(mav))
 
 
-def test_parse_url_and_key_file(tmp_path: Path) -> None:
-    assert parse_url("udpin://127.0.0.1:14540").url == "udpin://127.0.0.1:14540"
-    for bad in ("tcp:/x", "udp://127.0.0.1:1", "udpin://127.0.0.1", "udpin://:5", "udpin://h:0"):
-        with pytest.raises(LinkError, match="connection"):
-            parse_url(bad)
+@pytest.mark.parametrize(
+    ("url", "endpoint"),
+    [
+        ("udpin://127.0.0.1:14540", Endpoint("udpin", "127.0.0.1", 14540)),
+        ("udpout://10.0.0.2:14550", Endpoint("udpout", "10.0.0.2", 14550)),
+        ("tcpout://127.0.0.1:5760", Endpoint("tcpout", "127.0.0.1", 5760)),
+        ("tcp://127.0.0.1:5760", Endpoint("tcpout", "127.0.0.1", 5760)),  # MAVSDK's legacy form
+        ("tcpin://0.0.0.0:5760", Endpoint("tcpin", "0.0.0.0", 5760)),
+        ("serial:///dev/ttyUSB0:57600", Endpoint("serial", "/dev/ttyUSB0", 57600)),
+        ("serial:///dev/ttyACM0", Endpoint("serial", "/dev/ttyACM0", 57600)),
+        (
+            "serial_flowcontrol:///dev/ttyS1:921600",
+            Endpoint("serial_flowcontrol", "/dev/ttyS1", 921600),
+        ),
+        (  # a by-path name keeps its own colons; the baud is the last :DIGITS
+            "serial:///dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0:115200",
+            Endpoint("serial", "/dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0", 115200),
+        ),
+    ],
+)
+def test_parse_url_accepts_mavsdk_spellings(url: str, endpoint: Endpoint) -> None:
+    assert parse_url(url) == endpoint
+    assert parse_url(endpoint.url) == endpoint
+
+
+@pytest.mark.parametrize(
+    ("url", "expected"),
+    [
+        ("tcp:/x", "expected udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT"),
+        ("udp://127.0.0.1:1", r"or serial:///dev/DEVICE\[:BAUD\]$"),
+        ("/dev/ttyUSB0", "expected udpin://HOST:PORT"),
+        ("udpin://127.0.0.1", "expected HOST:PORT with a port in 1..65535"),
+        ("udpin://:5", "expected HOST:PORT"),
+        ("udpin://h:0", "port in 1..65535"),
+        ("tcpout://127.0.0.1:70000", "port in 1..65535"),
+        ("tcpin://127.0.0.1", "expected HOST:PORT"),
+        ("tcpout://0.0.0.0:5760", r"0\.0\.0\.0 is for listening \(tcpin://0\.0\.0\.0:5760\)"),
+        ("tcp://0.0.0.0:5760", "0.0.0.0 is for listening"),
+        ("udpout://0.0.0.0:14550", r"listening \(udpin://0\.0\.0\.0:14550\)"),
+        ("serial://dev/ttyUSB0:57600", r"expected serial:///dev/DEVICE\[:BAUD\] \(a path\)"),
+        ("serial://COM3:57600", "expected serial:///dev/DEVICE"),
+        ("serial://", "expected serial:///dev/DEVICE"),
+        ("serial:///dev/ttyUSB0:12345", "baud 12345 is not a standard rate"),
+    ],
+)
+def test_parse_url_refuses_with_one_line_naming_url_and_form(url: str, expected: str) -> None:
+    with pytest.raises(LinkError, match=expected) as err:
+        parse_url(url)
+    message = str(err.value)
+    assert message.startswith(f"connection {url!r}: ") and "\n" not in message
+
+
+def test_key_file(tmp_path: Path) -> None:
     (tmp_path / "raw").write_bytes(KEY)
     (tmp_path / "hex").write_text(KEY.hex() + "\n")
     (tmp_path / "pass").write_text("correct horse\n")
