@@ -25,8 +25,8 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.formation import setup_from_mission  # noqa: E402
 from gcs.mission import load_mission  # noqa: E402
-from sim import lockstep, study  # noqa: E402
-from sim.dynamics import initial_state  # noqa: E402
+from sim import inner, lockstep, study  # noqa: E402
+from sim.dynamics import airframe, initial_state  # noqa: E402
 
 MISSIONS = [ROOT / "missions" / f"{m}.toml" for m in ("tetrahedron", "octahedron", "cube")]
 
@@ -60,12 +60,12 @@ def per_step_us(n: int, steps: int) -> float:
     )
     rng = np.random.default_rng(0)
     x0 = initial_state(grid.T + rng.normal(size=(n, 3)), np.zeros((n, 3)))
-    inner = study.inner_loop(base)
-    af = study.airframe(base)
+    loop = inner.for_mission(base)
+    af = airframe(base)
     trace = lockstep.new_trace(steps + 1, n)
-    lockstep.advance(setup, inner, af, x0.copy(), np.zeros((3, 3, n)), 0, 1, 1e-3, trace)
+    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), 0, 1, 1e-3, trace)
     t0 = time.perf_counter()
-    lockstep.advance(setup, inner, af, x0.copy(), np.zeros((3, 3, n)), 0, steps, 1e-3, trace)
+    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), 0, steps, 1e-3, trace)
     return (time.perf_counter() - t0) / steps * 1e6
 
 

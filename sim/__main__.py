@@ -13,6 +13,7 @@ import sim
 from gcs.bundled import missions_dir
 from gcs.mission import Mission, MissionError, load_mission
 from sim import serve
+from sim.inner import ATTITUDE_LOOPS
 
 
 def _missions(names: list[str]) -> list[Path]:
@@ -58,6 +59,13 @@ def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="write the study's JSON here (default DIR/study.json)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--attitude-loop",
+        choices=ATTITUDE_LOOPS,
+        default="mission",
+        help="the vehicles' attitude loop: the law's own (default, the paper's gains for paper / "
+        "literal) or PX4-like, what the emulator and PX4 fly (docs/study.md)",
+    )
 
 
 def _variants(path: Path, args: argparse.Namespace) -> list[Mission]:
@@ -96,7 +104,9 @@ def study(args: argparse.Namespace, console: Console) -> int:
         for mission in missions:
             label = f"{mission.name}/{mission.graph.adjacency}/{mission.control.law}"
             progress.update(task, description=label)
-            results.append(runner.run(mission, lambda k: progress.advance(task, k)))
+            results.append(
+                runner.run(mission, lambda k: progress.advance(task, k), args.attitude_loop)
+            )
     summaries = [r.summary() for r in results]
     tables.table6(summaries, console)
     tables.settling(summaries, console)

@@ -14,11 +14,14 @@ through the arm length l as in Eq. 4), U4 yaw moment (N m).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from gcs.jit import jit
+
+if TYPE_CHECKING:
+    from gcs.mission import Mission
 
 STATE_SIZE = 12
 
@@ -33,6 +36,13 @@ class Airframe(NamedTuple):
     iy: float = 4.85e-3
     iz: float = 8.81e-3
     jr: float = 3.357e-5
+
+
+def airframe(mission: Mission) -> Airframe:
+    """Eq. 4's parameters from a mission's ``[vehicle]``."""
+    v = mission.vehicle
+    ix, iy, iz = v.inertia_kgm2
+    return Airframe(v.mass_kg, v.arm_length_m, v.gravity_mps2, ix, iy, iz, v.rotor_inertia_kgm2)
 
 
 @jit

@@ -26,11 +26,11 @@ import numpy as np
 
 from gcs import frames, px4
 from gcs.law import thrust_to_attitude
-from sim.attitude import bandwidth_attitude_gains
 from sim.autopilot import Autopilot, DemandKind, Kinematics, Text
 from sim.control import gains_from_params, position_control
 from sim.dynamics import Airframe, initial_state
 from sim.faults import Faults
+from sim.inner import InnerLoop, px4_loop
 from sim.mavface import MavFace
 from sim.params import Params
 from sim.plant import advance
@@ -50,10 +50,7 @@ class FleetOptions:
     wind_mps2: float = 0.0  # gusts: sigma of the external acceleration (m/s^2)
     physics_dt: float = 0.001
     control_dt: float = 0.01  # PX4's position control runs at ~100 Hz too
-    attitude_omega: float = 20.0  # attitude law bandwidth (rad/s), PX4-like
-    attitude_zeta: float = 1.0
-    reference_omega: float = 25.0  # desired-angle reference filter (rad/s)
-    reference_zeta: float = 1.0
+    inner: InnerLoop = field(default_factory=px4_loop)  # the vehicles' attitude loop
     airframe: Airframe = field(default_factory=Airframe)
 
 
@@ -88,7 +85,6 @@ class Fleet:
         self._accel = np.zeros((3, n))
         self._gust = np.zeros((3, n))
         self._rng = np.random.default_rng(options.seed)
-        self.att_gains = bandwidth_attitude_gains(options.attitude_omega, options.attitude_zeta)
         self._gains_version = -1  # MPC_* gains, rebuilt when vehicle 1's parameters change
         self._gains = gains_from_params(Params(1))
         lat, lon, alt = frames.ned_to_geodetic(frames.enu_ned(self.origins), options.reference)
@@ -121,9 +117,7 @@ class Fleet:
             self.eta_cmd,
             self.u1,
             opts.airframe,
-            self.att_gains,
-            opts.reference_omega,
-            opts.reference_zeta,
+            opts.inner,
             opts.physics_dt,
             steps,
             accel_ext,

@@ -15,21 +15,9 @@ import numpy as np
 
 from gcs.formation import Setup, formation_step
 from gcs.jit import jit
-from sim import reference
-from sim.attitude import AttitudeGains, attitude_inputs, bandwidth_attitude_gains, wrap
+from sim.attitude import attitude_inputs, wrap
 from sim.dynamics import Airframe, rk4_step
-
-DIFFERENCE = 0
-FILTER = 1
-
-
-class InnerLoop(NamedTuple):
-    """The attitude side: gains and how its desired-angle derivatives are made."""
-
-    gains: AttitudeGains
-    reference_mode: int  # DIFFERENCE or FILTER
-    reference_omega: float
-    reference_zeta: float
+from sim.inner import InnerLoop, reference_step
 
 
 class Trace(NamedTuple):
@@ -41,20 +29,6 @@ class Trace(NamedTuple):
     pd: np.ndarray
     eta: np.ndarray
     eta_d: np.ndarray
-
-
-def paper_inner_loop(k1: np.ndarray, k2: np.ndarray) -> InnerLoop:
-    """Eqs. 24-36 with the mission's gains, k0 = 1, sgn, and differenced desired angles."""
-    return InnerLoop(AttitudeGains(np.ones(3), k1, k2, 0.0), DIFFERENCE, 0.0, 0.0)
-
-
-def filtered_inner_loop(
-    omega: float, zeta: float, k2: float, boundary: float, reference_omega: float
-) -> InnerLoop:
-    """Eqs. 24-36 at bandwidth ``omega``, boundary layer, command-filtered desired angles."""
-    return InnerLoop(
-        bandwidth_attitude_gains(omega, zeta, k2, boundary), FILTER, reference_omega, 1.0
-    )
 
 
 def new_trace(steps: int, n: int) -> Trace:
@@ -95,12 +69,7 @@ def advance(
         _, u1, eta_d, pd, _, _ = formation_step(setup, t, p, v, eta, active)
         if k == 0:
             ref[0] = eta_d  # at rest on the first command: no derivative kick
-        if inner.reference_mode == DIFFERENCE:
-            ref = reference.difference_update(ref, eta_d, dt)
-        else:
-            ref = reference.filter_update(
-                ref, eta_d, dt, inner.reference_omega, inner.reference_zeta
-            )
+        ref = reference_step(inner, ref, eta_d, dt)
         u[0] = u1
         u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, inner.gains, omega_r)
         trace.t[k] = t

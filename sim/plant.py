@@ -1,7 +1,7 @@
 """The emulated airframes between two control ticks: inner loop + Eq. 4, for all vehicles.
 
-Each 1 ms step runs the desired-angle reference filter (:mod:`sim.reference`), the paper's
-attitude law (Eqs. 24-36, :mod:`sim.attitude`) as the autopilot's inner loop, and one RK4 step of
+Each 1 ms step runs the vehicle's attitude loop (:mod:`sim.inner`: the desired-angle reference
+and the paper's attitude law, Eqs. 24-36, PX4-like or the mission's own) and one RK4 step of
 Eq. 4 (:mod:`sim.dynamics`), then ground contact: vehicles rest on z = 0 (ENU), where the
 velocity is zeroed while the thrust cannot lift the weight. Compiled as one kernel so the
 per-step cost is a few microseconds whatever the fleet size.
@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from gcs.jit import jit
-from sim.attitude import AttitudeGains, attitude_inputs
+from sim.attitude import attitude_inputs
 from sim.dynamics import Airframe, rk4_step
-from sim.reference import filter_update
+from sim.inner import InnerLoop, reference_step
 
 
 @jit
@@ -24,9 +24,7 @@ def advance(
     eta_cmd: np.ndarray,
     u1: np.ndarray,
     af: Airframe,
-    gains: AttitudeGains,
-    ref_omega: float,
-    ref_zeta: float,
+    inner: InnerLoop,
     dt: float,
     steps: int,
     accel_ext: np.ndarray,
@@ -39,9 +37,9 @@ def advance(
     u = np.empty((4, n))
     contact = np.zeros(n, dtype=np.bool_)
     for _ in range(steps):
-        ref = filter_update(ref, eta_cmd, dt, ref_omega, ref_zeta)
+        ref = reference_step(inner, ref, eta_cmd, dt)
         u[0] = u1
-        u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, gains, omega_r)
+        u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, inner.gains, omega_r)
         x = rk4_step(x, u, af, dt, omega_r, accel_ext)
         for i in range(n):
             contact[i] = False

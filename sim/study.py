@@ -13,33 +13,11 @@ import numpy as np
 from gcs import topology
 from gcs.formation import setup_from_mission
 from gcs.mission import Mission
-from sim import lockstep, metrics
-from sim.dynamics import Airframe, initial_state
+from sim import inner, lockstep, metrics
+from sim.dynamics import airframe, initial_state
 
 CHUNK_S = 1.0  # progress granularity; the compiled loop runs a whole chunk per call
 DIVERGED_M = 1e3  # a run whose error passes this is stopped and reported as diverged
-
-
-def airframe(mission: Mission) -> Airframe:
-    """Eq. 4's parameters from a mission."""
-    v = mission.vehicle
-    ix, iy, iz = v.inertia_kgm2
-    return Airframe(v.mass_kg, v.arm_length_m, v.gravity_mps2, ix, iy, iz, v.rotor_inertia_kgm2)
-
-
-def inner_loop(mission: Mission) -> lockstep.InnerLoop:
-    """The attitude side of a run: the paper's (paper, literal) or the improved one."""
-    c = mission.control
-    if c.law == "improved":
-        im = c.improved
-        return lockstep.filtered_inner_loop(
-            im.attitude_bandwidth_radps,
-            im.attitude_damping,
-            c.attitude_k2[0],
-            im.attitude_boundary_radps,
-            im.reference_bandwidth_radps,
-        )
-    return lockstep.paper_inner_loop(np.array(c.attitude_k1), np.array(c.attitude_k2))
 
 
 @dataclass
@@ -50,6 +28,7 @@ class RunResult:
     trace: lockstep.Trace
     diverged_at_s: float | None
     eigenvalues: np.ndarray
+    attitude_loop: inner.AttitudeLoopKind
     pos_err: np.ndarray = field(init=False)  # (K, 3, N)
     att_err: np.ndarray = field(init=False)
 
@@ -90,6 +69,7 @@ class RunResult:
             "mission": self.mission.name,
             "adjacency": self.mission.graph.adjacency,
             "law": self.mission.control.law,
+            "attitude_loop": self.attitude_loop,
             "duration_s": self.mission.duration_s,
             "step_s": self.mission.run.step_s,
             "diverged_at_s": self.diverged_at_s,
@@ -131,12 +111,17 @@ def formation_eigenvalues(mission: Mission) -> np.ndarray:
     return topology.laplacian_eigenvalues(a)
 
 
-def run(mission: Mission, on_progress: Callable[[int], None] | None = None) -> RunResult:
-    """Simulate one mission for its duration at its step; ``on_progress(steps)`` after chunks."""
+def run(
+    mission: Mission,
+    on_progress: Callable[[int], None] | None = None,
+    attitude_loop: inner.AttitudeLoopKind = "mission",
+) -> RunResult:
+    """Simulate one mission for its duration at its step, under the vehicles' ``attitude_loop``
+    (:mod:`sim.inner`); ``on_progress(steps)`` after chunks."""
     dt = mission.run.step_s
     steps = round(mission.duration_s / dt) + 1  # samples at t = 0, dt, ..., duration
     setup = setup_from_mission(mission)
-    inner = inner_loop(mission)
+    loop = inner.for_mission(mission, attitude_loop)
     af = airframe(mission)
     x = initial_state(mission.initial_positions, mission.initial_attitudes)
     ref = np.zeros((3, 3, mission.n))
@@ -146,7 +131,7 @@ def run(mission: Mission, on_progress: Callable[[int], None] | None = None) -> R
     diverged_at = None
     while done < steps:
         count = min(chunk, steps - done)
-        x, ref = lockstep.advance(setup, inner, af, x, ref, done, count, dt, trace)
+        x, ref = lockstep.advance(setup, loop, af, x, ref, done, count, dt, trace)
         done += count
         if on_progress is not None:
             on_progress(count)
@@ -157,7 +142,7 @@ def run(mission: Mission, on_progress: Callable[[int], None] | None = None) -> R
                 on_progress(steps - done)
             trace = lockstep.Trace(*(a[:done] for a in trace))
             break
-    return RunResult(mission, trace, diverged_at, formation_eigenvalues(mission))
+    return RunResult(mission, trace, diverged_at, formation_eigenvalues(mission), attitude_loop)
 
 
 def write_json(results: list[RunResult], path: Path) -> None:
