@@ -11,11 +11,20 @@ Two layouts:
 
 Datagrams that are not valid MAVLink are counted (``stats["malformed"]``) and dropped, never
 fatal. Only the decoding happens here; what the messages mean is the fleet's business.
+
+With a signing key (PX4 with a key on its SD card and MAV_SIGN_CFG enforcing it on every UDP
+link, docs/px4-conformance.md "MAVLink 2 signing") a datagram is delivered only if every packet in
+it carries a valid signature with that key, or is one of the messages PX4 takes unsigned
+(:data:`UNSIGNED_ACCEPTED`); anything else is dropped and counted (``stats["rejected"]``). Only a
+correctly signed datagram moves a vehicle's reply address, so an unsigned injector cannot divert
+the telemetry either. Packets are decoded with the ground station's codec
+(:class:`gcs.link.PeerCodec`), one per socket.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import os
 from collections.abc import Callable
 from typing import Any
@@ -24,23 +33,74 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mav
 
+from gcs import px4
+from gcs.link import PeerCodec
+
 Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
 
+# Messages PX4 accepts unsigned (or wrongly signed) while it enforces signing: the allowlist of
+# v1.17's src/modules/mavlink/mavlink_sign_control.cpp. (v1.18 adds HEARTBEAT; a GCS heartbeat
+# has no effect on the emulator either way.)
+UNSIGNED_ACCEPTED = frozenset(
+    {mav.MAVLINK_MSG_ID_RADIO_STATUS, mav.MAVLINK_MSG_ID_ADSB_VEHICLE, mav.MAVLINK_MSG_ID_COLLISION}
+)
+# pymavlink's reason for a packet refused by its signing check (MAVError text).
+_BAD_SIGNATURE = "Invalid signature"
 
-def decode(data: bytes) -> list[Any] | None:
-    """The MAVLink messages in one datagram, or None if any of it is not valid MAVLink. Each
-    datagram is parsed on its own (PX4: one packet per datagram), so a truncated one cannot
-    corrupt the next."""
-    parser = mav.MAVLink(None)
-    parser.robust_parsing = True
+
+def _check_signature_first(codec: PeerCodec, key: bytes) -> None:
+    """Make ``codec`` compare a packet's signature before it looks at the packet's timestamp.
+
+    pymavlink 2.4.50 records a stream's timestamp before comparing the signature, so a forged
+    packet with the ground station's ids and a timestamp in the future would make every genuine
+    packet after it look like a replay; the MAVLink C library that PX4 uses compares first.
+    """
+    mavlink = codec.mav
+    check = mavlink.check_signature
+
+    def signature_then_timestamp(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        expected = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+        return expected == bytes(msgbuf[-6:]) and check(msgbuf, src_system, src_component)
+
+    mavlink.check_signature = signature_then_timestamp  # type: ignore[method-assign]
+
+
+def receiver(sysid: int, signing_key: bytes | None) -> PeerCodec:
+    """The decoding codec of one socket serving vehicle ``sysid`` (or the first of a shared
+    socket): without a key it takes every valid packet, with one only correctly signed packets
+    and :data:`UNSIGNED_ACCEPTED`."""
+    codec = PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1, signing_key)
+    if signing_key is not None:
+        codec.mav.signing.allow_unsigned_callback = lambda _mav, msgid: msgid in UNSIGNED_ACCEPTED
+        _check_signature_first(codec, signing_key)
+    return codec
+
+
+def decode(codec: PeerCodec, data: bytes) -> tuple[list[Any], str | None]:
+    """(the messages of one datagram, None) or ([], why it was dropped: ``"malformed"`` or
+    ``"rejected"`` by signing). Each datagram is parsed on its own (PX4: one packet per datagram),
+    so a truncated one cannot corrupt the next; one bad packet drops the whole datagram."""
     try:
-        msgs = parser.parse_buffer(data)
+        msgs, errors = codec.decode(data)
     except Exception:  # pymavlink raises MAVError and assorted struct errors on bad input
-        return None
-    if not msgs or any(m.get_type() == "BAD_DATA" for m in msgs):
-        return None
-    return msgs
+        # Forget the half-parsed packet, as PeerCodec does with a truncated datagram; the
+        # signing streams (replay protection) stay.
+        codec.mav.buf = bytearray()
+        codec.mav.buf_index = 0
+        codec.mav.expected_length = mav.HEADER_LEN_V1 + 2
+        return [], "malformed"
+    if errors:
+        return [], "rejected" if all(e == _BAD_SIGNATURE for e in errors) else "malformed"
+    if not msgs:
+        return [], "malformed"
+    if codec.mav.signing.secret_key is not None and any(
+        isinstance(m, mav.MAVLink_unknown) for m in msgs
+    ):
+        # pymavlink skips the signature check of message ids it has no definition for; PX4
+        # takes unknown messages only signed with its key. Nothing here could use one anyway.
+        return [], "rejected"
+    return msgs, None
 
 
 class _Endpoint(asyncio.DatagramProtocol):
@@ -50,6 +110,7 @@ class _Endpoint(asyncio.DatagramProtocol):
         self.link = link
         self.indices = indices
         self.remote = default_remote
+        self.codec = receiver(link.sysids[indices[0]], link.signing_key)
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -57,11 +118,12 @@ class _Endpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.link.stats["rx"] += 1
-        msgs = decode(data)
-        if msgs is None:
-            self.link.stats["malformed"] += 1
+        msgs, dropped = decode(self.codec, data)
+        if dropped is not None:
+            self.link.stats[dropped] += 1
             return
-        self.remote = addr  # PX4 answers whoever spoke last
+        if self.link.signing_key is None or all(m.get_signed() for m in msgs):
+            self.remote = addr  # PX4 answers whoever spoke last
         for msg in msgs:
             target = getattr(msg, "target_system", 0)
             for i in self.indices:
@@ -85,10 +147,13 @@ class _Endpoint(asyncio.DatagramProtocol):
 class Links:
     """Every vehicle's UDP endpoint; :meth:`send` routes a vehicle's datagram to its socket."""
 
-    def __init__(self, sysids: list[int], deliver: Deliver) -> None:
+    def __init__(
+        self, sysids: list[int], deliver: Deliver, signing_key: bytes | None = None
+    ) -> None:
         self.sysids = sysids
         self.deliver = deliver
-        self.stats = {"rx": 0, "tx": 0, "malformed": 0, "send_errors": 0}
+        self.signing_key = signing_key  # MAVLink 2 secret key every vehicle enforces, or None
+        self.stats = {"rx": 0, "tx": 0, "malformed": 0, "rejected": 0, "send_errors": 0}
         self._by_vehicle: list[_Endpoint] = []
 
     async def open_per_vehicle(

@@ -13,7 +13,9 @@ It mirrors what PX4 SITL 1.17 does on its API link (FACTS.md, docs/px4-conforman
   split into 50-character chunks, PING at 1 Hz and answers to pings, TIMESYNC at 10 Hz and
   answers to timesync requests.
 
-Time ``t`` is the vehicle's time since boot in seconds, passed in by the caller.
+Time ``t`` is the vehicle's time since boot in seconds, passed in by the caller. Packets are
+encoded with the ground station's codec (:class:`gcs.link.PeerCodec`); after
+:meth:`MavFace.sign_with` every one is signed, as PX4 does once a key is on its SD card.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
+from gcs.link import PeerCodec, signing_timestamp
 from gcs.px4 import AckResult
 from sim.autopilot import FORCE_DISARM_MAGIC, Autopilot, Demand, DemandKind, Text
 from sim.params import Params
@@ -45,16 +48,6 @@ BATTERY_CELL_MV = 4050  # a 4S pack at rest, as PX4 SITL's simulated battery (16
 def _int(value: float) -> int:
     """A command parameter as an integer; MAVSDK sends NaN for unused ones."""
     return int(value) if math.isfinite(value) else 0
-
-
-class _Outbox:
-    """File-like sink for pymavlink's ``send``: collects one packet per datagram."""
-
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def write(self, data: bytes) -> None:
-        self.packets.append(bytes(data))
 
 
 class MavFace:
@@ -75,8 +68,9 @@ class MavFace:
         self.params = params
         self.home = home
         self.unix_boot_s = unix_boot_s
-        self._out = _Outbox()
-        self._mav = mav.MAVLink(self._out, srcSystem=sysid, srcComponent=px4.MAV_COMP_ID_AUTOPILOT1)
+        self._packets: list[bytes] = []  # encoded since the last flush, one per datagram
+        self._codec = PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1)
+        self.signed = False  # True once sign_with gave this vehicle a key
         self._builders: dict[int, Callable[[float], mav.MAVLink_message]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -122,11 +116,22 @@ class MavFace:
         self.target_thrust = 0.0
 
     # ------------------------------------------------------------------ output plumbing
+    def sign_with(self, key: bytes) -> None:
+        """Sign every packet from now on with the 32-byte MAVLink 2 secret ``key``."""
+        self._codec = PeerCodec(self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, key)
+        self.signed = True
+
     def _send(self, msg: mav.MAVLink_message) -> None:
-        self._mav.send(msg)
+        if self.signed:
+            # pymavlink only counts one 10 us tick per packet; keep the signing timestamp on the
+            # wall clock, or a ground station starting a minute later takes us for a replay
+            # ("new stream" more than a minute behind its own time).
+            signing = self._codec.mav.signing
+            signing.timestamp = max(signing.timestamp, signing_timestamp())
+        self._packets.append(self._codec.encode(msg))
 
     def _flush(self) -> list[bytes]:
-        out, self._out.packets = self._out.packets, []
+        out, self._packets = self._packets, []
         return out
 
     def statustexts(self, texts: list[Text]) -> list[bytes]:

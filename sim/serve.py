@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs import px4
+from gcs.link import load_signing_key
 from gcs.mission import MissionError, load_mission
 from sim.fleet import Fleet, FleetOptions
 from sim.links import Links
@@ -158,6 +159,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--duration", type=float, default=None, metavar="S", help="stop after S emulator seconds"
     )
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key, the GCS's format (32 raw bytes, 64 hex digits or a "
+        "passphrase): every vehicle signs what it sends and drops unsigned or wrongly signed "
+        "packets, like PX4 with a key on its SD card",
+    )
 
 
 def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int]]:
@@ -195,9 +205,9 @@ class _Control(asyncio.DatagramProtocol):
         self.transport.sendto(json.dumps(reply).encode(), addr)
 
 
-async def _serve(args: argparse.Namespace, fleet: Fleet) -> int:
+async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | None) -> int:
     loop = asyncio.get_running_loop()
-    links = Links(fleet.sysids, lambda i, msg: links.send(fleet.receive(i, msg)))
+    links = Links(fleet.sysids, lambda i, msg: links.send(fleet.receive(i, msg)), signing_key)
     if args.shared_port is not None:
         remote = args.shared_remote or (args.remote_host, 14550)
         await links.open_shared(args.bind, args.shared_port, remote)
@@ -221,7 +231,8 @@ async def _serve(args: argparse.Namespace, fleet: Fleet) -> int:
     ports = links.local_ports()
     print(
         f"sim serve: {fleet.n} vehicles, sysids {fleet.sysids[0]}..{fleet.sysids[-1]}, "
-        f"ports {ports[0]}..{ports[-1]}, speed {args.speed}",
+        f"ports {ports[0]}..{ports[-1]}, speed {args.speed}"
+        + (", signing" if signing_key is not None else ""),
         flush=True,
     )
     dt = fleet.options.control_dt
@@ -247,9 +258,11 @@ async def _serve(args: argparse.Namespace, fleet: Fleet) -> int:
         if control is not None:
             control.close()
         s = links.stats
+        rejected = f" rejected-by-signing {s['rejected']}" if signing_key is not None else ""
         print(
             f"sim serve: stopped at t={fleet.t:.2f} s after {wall:.2f} s wall; rx {s['rx']} "
-            f"tx {s['tx']} malformed {s['malformed']} dropped-by-faults {fleet.faults.dropped}",
+            f"tx {s['tx']} malformed {s['malformed']}{rejected} "
+            f"dropped-by-faults {fleet.faults.dropped}",
             flush=True,
         )
     return 0
@@ -267,11 +280,15 @@ def run(args: argparse.Namespace) -> int:
             noise_m=args.noise,
             wind_mps2=args.wind,
         )
+        key = None if args.signing_key is None else load_signing_key(args.signing_key)
         fleet = Fleet(positions, sysids, options, unix_boot_s=time.time())
+        if key is not None:
+            for face in fleet.faces:
+                face.sign_with(key)
         fleet.warm_up()
         if args.fault_script is not None:
             fleet.faults.load_script(args.fault_script.read_text(encoding="utf-8"))
-        return asyncio.run(_serve(args, fleet))
+        return asyncio.run(_serve(args, fleet, key))
     except (MissionError, ValueError, OSError) as exc:
         print(f"sim serve: error: {exc}", file=sys.stderr)
         return 2

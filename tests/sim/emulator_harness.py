@@ -21,6 +21,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mav
 
+from gcs.link import PeerCodec
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -75,9 +77,11 @@ class GroundStation(asyncio.DatagramProtocol):
     by_type: dict[str, list[Received]] = field(default_factory=dict)
     clock: float = -1.0  # emulator time of the newest timestamped message
     malformed: int = 0
+    keep_raw: bool = False  # also keep every datagram as received, in ``raw``
+    raw: list[bytes] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self._packer = mav.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        self._packer = PeerCodec(self.sysid, self.compid)
         self._changed = asyncio.Event()
         self.transport: asyncio.DatagramTransport | None = None
         self.remote: tuple[str, int] | None = None
@@ -86,8 +90,14 @@ class GroundStation(asyncio.DatagramProtocol):
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
+    def sign_with(self, key: bytes | None) -> None:
+        """Sign what this ground station sends from now on with ``key`` (None: unsigned)."""
+        self._packer = PeerCodec(self.sysid, self.compid, key)
+
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.last_addr = addr
+        if self.keep_raw:
+            self.raw.append(data)
         if len(data) >= 14 and data[0] == 0xFD:
             kind = SKIM.get(int.from_bytes(data[7:10], "little"))
             if kind is not None:
@@ -115,8 +125,7 @@ class GroundStation(asyncio.DatagramProtocol):
 
     def send(self, msg: Any, to: tuple[str, int] | None = None) -> None:
         assert self.transport is not None
-        self.transport.sendto(msg.pack(self._packer), to or self.remote)
-        self._packer.seq = (self._packer.seq + 1) % 256
+        self.transport.sendto(self._packer.encode(msg), to or self.remote)
 
     def send_raw(self, data: bytes, to: tuple[str, int] | None = None) -> None:
         assert self.transport is not None
