@@ -80,7 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect",
         action="append",
         metavar="URL",
-        help="udpin://HOST:PORT or udpout://HOST:PORT; repeatable "
+        help="udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, tcpin://HOST:PORT or "
+        "serial:///dev/DEVICE[:BAUD] (MAVSDK's spellings); repeatable "
         "(default: udpin://127.0.0.1:14540+i for vehicle i, PX4 SITL's layout)",
     )
     fly.add_argument(

@@ -493,19 +493,20 @@ class _Stream(_Carrier):
         """A connection to ``peer`` is up."""
         self.peer = peer
         self.last_heard = time.monotonic()
-        self.connections += 1
         self.link.new_connection(peer)
         if self._down_since is not None:
             log.warning(
-                "connection %s: connected to %s:%d again after %.1f s",
+                "connection %s: connected to %s:%d%s after %.1f s",
                 self.endpoint.url,
                 peer[0],
                 peer[1],
+                " again" if self.connections else "",
                 time.monotonic() - self._down_since,
             )
             self._down_since = None
         else:
             log.info("connection %s: connected to %s:%d", self.endpoint.url, peer[0], peer[1])
+        self.connections += 1
 
     def _data(self, data: bytes) -> None:
         assert self.peer is not None

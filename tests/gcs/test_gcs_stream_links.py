@@ -19,12 +19,13 @@ from typing import Any
 
 import pytest
 import pytest_asyncio
-from e2e_harness import until
+from e2e_harness import MISSIONS, flight_budget, mission_of, station_for, until
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_link import KEY, Inbox, heartbeat, raw_packet
 from udp_ports import free_tcp_port
 
-from gcs.link import Link, LinkError, parse_url
+from gcs.link import Link, LinkError, Tlog, parse_url
 
 
 def command_long() -> mavlink.MAVLink_message:
@@ -138,14 +139,18 @@ def warnings_of(caplog: pytest.LogCaptureFixture) -> list[str]:
 # ---------------------------------------------------------------------------------- tcpout
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
-async def test_tcpout_both_ways_split_packets_and_garbage(
-    servers: Callable[..., Any], links: Callable[..., Any], caplog: pytest.LogCaptureFixture
+async def test_tcpout_both_ways_split_packets_garbage_and_tlog(
+    servers: Callable[..., Any],
+    links: Callable[..., Any],
+    caplog: pytest.LogCaptureFixture,
+    tmp_path: Path,
 ) -> None:
     port = free_tcp_port()
     server = await servers(port)
     inbox = Inbox()
+    tlog = Tlog(tmp_path / "t.tlog")
     with caplog.at_level(logging.WARNING, logger="gcs.link"):
-        link = await links(f"tcpout://127.0.0.1:{port}", inbox)
+        link = await links(f"tcpout://127.0.0.1:{port}", inbox, tlog=tlog)
         await until(lambda: server.peers, 5, "the GCS to connect")
         px4 = server.peers[0]
         assert link.point_to_point and link.default_peer == ("127.0.0.1", port)
@@ -183,6 +188,13 @@ async def test_tcpout_both_ways_split_packets_and_garbage(
     warnings = warnings_of(caplog)
     assert len(warnings) == 3 and all(f"127.0.0.1:{port}" in w for w in warnings), warnings
     assert any("CRC" in w for w in warnings)
+    # The tlog holds whole packets, however the stream cut them: what mavlogdump reads.
+    tlog.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    kinds = []
+    while (m := log.recv_match()) is not None:
+        kinds.append(m.get_type())
+    assert kinds == ["HEARTBEAT"] * 5 + ["COMMAND_LONG"]
 
 
 @pytest.mark.asyncio
@@ -241,8 +253,8 @@ async def test_tcpout_reports_a_refusal_and_reconnects_when_the_server_returns(
         await inbox.wait_for(2)
         assert link.send(command_long())
         await until(lambda: again.peers[0].decoder.messages, 5, "a command after reconnecting")
-    reconnects = [w for w in warnings_of(caplog) if "again after" in w]
-    assert len(reconnects) == 2, warnings_of(caplog)
+    connected = [w for w in warnings_of(caplog) if f"connected to 127.0.0.1:{port}" in w]
+    assert len(connected) == 2 and "again after" in connected[1], warnings_of(caplog)
 
 
 # ---------------------------------------------------------------------------------- tcpin
@@ -442,3 +454,52 @@ async def test_serial_mistakes_are_link_errors(tmp_path: Path) -> None:
     plain.write_bytes(b"")
     with pytest.raises(LinkError, match="not a serial port"):
         await Link(parse_url(f"serial://{plain}:115200"), Inbox()).open()
+
+
+# ---------------------------------------------------------------------------------- flight
+@pytest.mark.slow
+@pytest.mark.asyncio
+@pytest.mark.timeout(180)
+async def test_tetrahedron_flies_over_tcp_through_mavproxy(
+    emulator: Callable[..., Any], tmp_path: Path
+) -> None:
+    """The emulator's four vehicles behind one UDP endpoint, MAVProxy (a real router) relaying
+    it to a TCP server, the GCS flying the mission as that server's TCP client."""
+    mission = mission_of("tetrahedron", duration=10.0)
+    emu = await emulator(mission, MISSIONS / "tetrahedron.toml", shared=True)
+    port = free_tcp_port()
+    proxy = await asyncio.create_subprocess_exec(
+        "mavproxy.py",
+        "--non-interactive",
+        "--master",
+        f"udpin:{emu.urls[0].removeprefix('udpin://')}",
+        "--out",
+        f"tcpin:127.0.0.1:{port}",
+        # A relay only: no stream requests, no modules fetching parameters or missions, and a
+        # system id of its own (255 is the GCS's).
+        "--streamrate=-1",
+        "--default-modules=",
+        "--source-system=250",
+        "--no-state",
+        cwd=tmp_path,
+        stdin=asyncio.subprocess.DEVNULL,
+        stdout=asyncio.subprocess.DEVNULL,
+        stderr=asyncio.subprocess.DEVNULL,
+    )
+    try:
+        station = station_for(mission, emu, tmp_path, "acceleration")
+        station.options.urls = [f"tcpout://127.0.0.1:{port}"]
+        report = await asyncio.wait_for(station.run(), flight_budget(mission))
+    finally:
+        proxy.terminate()
+        try:
+            await asyncio.wait_for(proxy.wait(), 15)
+        except TimeoutError:
+            proxy.kill()
+            await proxy.wait()
+    assert report["outcome"] == "ok", (report["failure"], station.console.file.getvalue())
+    assert report["landed_disarmed"] and report["released"] == []
+    assert station.links[0].endpoint.scheme == "tcpout" and report["malformed_datagrams"] == 0
+    assert sorted(v["sysid"] for v in report["vehicles"]) == [1, 2, 3, 4]
+    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
+    assert all(f is not None and f < 0.10 for f in finals), finals
