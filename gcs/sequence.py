@@ -146,6 +146,16 @@ class Sequence:
             config or Config(),
         )
 
+    def warm_up(self) -> None:
+        """Run the law and the safety layer once on the initial positions, so numba compiles
+        them (seconds on a cold cache) before any link opens: compiled in the first formation
+        tick they would stall the event loop past PX4's offboard-loss timeout."""
+        p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
+        zero = np.zeros_like(p)
+        active = np.ones(self.fleet.n, dtype=np.bool_)
+        cmd = self.formation.commands(0.0, p, zero, zero, active)
+        setpoints.make_safe(cmd.accel, p, zero, active, self.g, self.limits)
+
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:
         """Ctrl-C: land everyone from any airborne step; stop before arming otherwise."""

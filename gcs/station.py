@@ -164,6 +164,7 @@ class Station:
             self.tlog = Tlog(log_dir / "flight.tlog")
         error: str | None = None
         try:
+            self.sequence.warm_up()
             for url in self.options.urls or default_urls(self.mission.n):
                 link = Link(
                     parse_url(url),

@@ -22,7 +22,8 @@ import numpy as np
 
 from gcs import px4
 from gcs.link import load_signing_key
-from gcs.mission import MissionError, load_mission
+from gcs.mission import Mission, MissionError, load_mission
+from sim.dynamics import Airframe, airframe
 from sim.fleet import Fleet, FleetOptions
 from sim.links import Links
 
@@ -170,16 +171,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int]]:
+def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int], Mission | None]:
     if args.mission is not None:
         mission = load_mission(args.mission)
-        return mission.initial_positions, mission.sysids()
+        return mission.initial_positions, mission.sysids(), mission
     if args.vehicles < 1:
         raise ValueError("--vehicles must be at least 1")
     n = args.vehicles
     positions = np.zeros((n, 3))
     positions[:, 0] = 5.0 * np.arange(n)  # 5 m apart eastwards
-    return positions, [px4.system_id(i) for i in range(n)]
+    return positions, [px4.system_id(i) for i in range(n)], None
 
 
 class _Control(asyncio.DatagramProtocol):
@@ -271,7 +272,7 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
 def run(args: argparse.Namespace) -> int:
     """Start the emulator; returns the process exit code."""
     try:
-        positions, sysids = _positions(args)
+        positions, sysids, mission = _positions(args)
         if args.shared_port is None and args.local_port + len(sysids) - 1 > 65535:
             raise ValueError(f"--local-port {args.local_port} + {len(sysids)} vehicles > 65535")
         options = FleetOptions(
@@ -279,6 +280,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,  # type: ignore[arg-type]
             noise_m=args.noise,
             wind_mps2=args.wind,
+            airframe=Airframe() if mission is None else airframe(mission),
         )
         key = None if args.signing_key is None else load_signing_key(args.signing_key)
         fleet = Fleet(positions, sysids, options, unix_boot_s=time.time())

@@ -114,10 +114,13 @@ def mission_of(name: str, law: str = "improved", duration: float | None = None) 
     return load_mission(MISSIONS / f"{name}.toml").with_law(law).with_duration(duration)
 
 
-def station_for(mission: Mission, emu: Emulator, tmp: Path, command: str) -> Station:
+def station_for(
+    mission: Mission, emu: Emulator, tmp: Path, command: str, signing_key: bytes | None = None
+) -> Station:
     options = Options(
         urls=emu.urls,
         command=command,
+        signing_key=signing_key,
         time_scale=emu.speed,
         vehicle_clock=True,  # follow the emulator's clock even when it falls behind
         log_dir=tmp,

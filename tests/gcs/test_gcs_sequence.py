@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import numpy as np
 import pytest
 from px4_double import Px4Double
 
-from gcs import px4
+from gcs import jit, px4
 from gcs.fleet import Fleet
 from gcs.mission import Mission, load_mission
 from gcs.sequence import Config, Phase, Sequence, Tick
@@ -207,3 +209,23 @@ def test_vehicles_starting_on_the_ground_are_armed_after_goto() -> None:
     assert flight.doubles[3].commands.count(400) == 1
     assert all(d.commands.count(400) == 1 for d in flight.doubles)  # no re-arming needed
     assert np.all(flight.formation_errors() < 0.10)
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="FORMATION_NO_JIT=1: nothing is compiled")
+def test_warm_up_compiles_every_kernel_of_a_formation_tick() -> None:
+    """In a fresh process no kernel has a compiled signature until warm_up runs them: the
+    station calls it before opening links, so the first formation tick does not compile (a
+    multi-second stall of the event loop, past PX4's offboard-loss timeout)."""
+    code = f"""
+from gcs import formation, law
+from gcs.fleet import Fleet
+from gcs.mission import load_mission
+from gcs.sequence import Sequence
+m = load_mission({str(MISSIONS / "cube.toml")!r})
+kernels = (formation.formation_step, law.limit_thrust_vectors)
+assert not any(k.signatures for k in kernels), "compiled before warm_up"
+Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
+assert all(k.signatures for k in kernels), [k.signatures for k in kernels]
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
