@@ -63,9 +63,12 @@ def per_step_us(n: int, steps: int) -> float:
     loop = inner.for_mission(base)
     af = airframe(base)
     trace = lockstep.new_trace(steps + 1, n)
-    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), 0, 1, 1e-3, trace)
+    held = np.zeros((4, n))
+    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, 1, 1e-3, 1, trace)
     t0 = time.perf_counter()
-    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), 0, steps, 1e-3, trace)
+    lockstep.advance(
+        setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, steps, 1e-3, 1, trace
+    )
     return (time.perf_counter() - t0) / steps * 1e6
 
 

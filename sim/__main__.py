@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -60,6 +62,21 @@ def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument(
+        "--control-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="sample the position law at HZ and hold it in between, as a ground station does "
+        "(default: every step)",
+    )
+    p.add_argument(
+        "--compare",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="another study's JSON: print this study's positional RMSE over it, run by run",
+    )
+    p.add_argument(
         "--attitude-loop",
         choices=ATTITUDE_LOOPS,
         default="mission",
@@ -82,6 +99,9 @@ def study(args: argparse.Namespace, console: Console) -> int:
     if args.duration is not None and args.duration <= 0:
         console.print("[red]--duration: expected a positive number of seconds")
         return 2
+    if args.control_rate is not None and args.control_rate <= 0:
+        console.print("[red]--control-rate: expected a positive rate in Hz")
+        return 2
     try:
         missions = [m for path in _missions(args.missions) for m in _variants(path, args)]
     except MissionError as exc:
@@ -90,6 +110,13 @@ def study(args: argparse.Namespace, console: Console) -> int:
     if not missions:
         console.print(f"[red]no mission files found in {missions_dir()}")
         return 2
+    other: list[dict[str, Any]] = []
+    if args.compare is not None:
+        try:
+            other = json.loads(args.compare.read_text(encoding="utf-8"))["runs"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            console.print(f"[red]--compare {args.compare}: expected a study's JSON ({exc})")
+            return 2
     total = sum(round(m.duration_s / m.run.step_s) + 1 for m in missions)
     results = []
     columns = (
@@ -105,13 +132,20 @@ def study(args: argparse.Namespace, console: Console) -> int:
             label = f"{mission.name}/{mission.graph.adjacency}/{mission.control.law}"
             progress.update(task, description=label)
             results.append(
-                runner.run(mission, lambda k: progress.advance(task, k), args.attitude_loop)
+                runner.run(
+                    mission,
+                    lambda k: progress.advance(task, k),
+                    args.attitude_loop,
+                    args.control_rate,
+                )
             )
     summaries = [r.summary() for r in results]
     tables.table6(summaries, console)
     tables.settling(summaries, console)
     tables.axis_statistics(summaries, console)
     tables.divergences(summaries, console)
+    if args.compare is not None:
+        tables.comparison(summaries, other, str(args.compare), console)
     json_path = args.json or args.out / "study.json"
     runner.write_json(results, json_path)
     console.print(f"JSON: {json_path}")

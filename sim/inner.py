@@ -10,9 +10,9 @@ Two loops, both Eqs. 24-36 (:mod:`sim.attitude`):
   angles; for ``improved``, ``[control.improved]``'s bandwidth, damping and boundary layer on a
   command filter. The study's default.
 * ``px4``: what a PX4 autopilot's attitude controller amounts to for the position law, and what
-  the emulator's vehicles fly: 20 rad/s critically damped, a 0.05 rad/s boundary layer, desired angles
-  through a 25 rad/s command filter (PX4's attitude P of 6.5 /s on a ~20 rad/s rate loop settles
-  in ~0.2 s, as this does).
+  the emulator's vehicles fly: 20 rad/s critically damped, a 0.05 rad/s boundary layer, desired
+  angles through a 25 rad/s command filter (PX4's attitude P of 6.5 /s on a ~20 rad/s rate loop
+  settles in ~0.2 s, as this does).
 
 The position law never sees which loop runs; the transient does. A run starts every vehicle at
 its Table 3 attitude with the reference on the law's first command: the paper's gains (k0 = 1,

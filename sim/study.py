@@ -29,6 +29,7 @@ class RunResult:
     diverged_at_s: float | None
     eigenvalues: np.ndarray
     attitude_loop: inner.AttitudeLoopKind
+    control_rate_hz: float | None
     pos_err: np.ndarray = field(init=False)  # (K, 3, N)
     att_err: np.ndarray = field(init=False)
 
@@ -70,6 +71,7 @@ class RunResult:
             "adjacency": self.mission.graph.adjacency,
             "law": self.mission.control.law,
             "attitude_loop": self.attitude_loop,
+            "control_rate_hz": self.control_rate_hz,
             "duration_s": self.mission.duration_s,
             "step_s": self.mission.run.step_s,
             "diverged_at_s": self.diverged_at_s,
@@ -115,9 +117,11 @@ def run(
     mission: Mission,
     on_progress: Callable[[int], None] | None = None,
     attitude_loop: inner.AttitudeLoopKind = "mission",
+    control_rate_hz: float | None = None,
 ) -> RunResult:
     """Simulate one mission for its duration at its step, under the vehicles' ``attitude_loop``
-    (:mod:`sim.inner`); ``on_progress(steps)`` after chunks."""
+    (:mod:`sim.inner`), the position law sampled at ``control_rate_hz`` (None: every step);
+    ``on_progress(steps)`` after chunks."""
     dt = mission.run.step_s
     steps = round(mission.duration_s / dt) + 1  # samples at t = 0, dt, ..., duration
     setup = setup_from_mission(mission)
@@ -125,13 +129,17 @@ def run(
     af = airframe(mission)
     x = initial_state(mission.initial_positions, mission.initial_attitudes)
     ref = np.zeros((3, 3, mission.n))
+    held = np.zeros((4, mission.n))
+    law_every = 1 if control_rate_hz is None else max(1, round(1.0 / (control_rate_hz * dt)))
     trace = lockstep.new_trace(steps, mission.n)
     chunk = max(1, round(CHUNK_S / dt))
     done = 0
     diverged_at = None
     while done < steps:
         count = min(chunk, steps - done)
-        x, ref = lockstep.advance(setup, loop, af, x, ref, done, count, dt, trace)
+        x, ref, held = lockstep.advance(
+            setup, loop, af, x, ref, held, done, count, dt, law_every, trace
+        )
         done += count
         if on_progress is not None:
             on_progress(count)
@@ -142,7 +150,8 @@ def run(
                 on_progress(steps - done)
             trace = lockstep.Trace(*(a[:done] for a in trace))
             break
-    return RunResult(mission, trace, diverged_at, formation_eigenvalues(mission), attitude_loop)
+    eigenvalues = formation_eigenvalues(mission)
+    return RunResult(mission, trace, diverged_at, eigenvalues, attitude_loop, control_rate_hz)
 
 
 def write_json(results: list[RunResult], path: Path) -> None:

@@ -92,3 +92,38 @@ def divergences(summaries: list[dict[str, Any]], console: Console) -> None:
                 f"[bold red]{s['mission']}/{s['adjacency']}/{s['law']}: diverged at "
                 f"t = {s['diverged_at_s']:.1f} s (error > 1 km or non-finite state)"
             )
+
+
+def comparison(
+    summaries: list[dict[str, Any]], other: list[dict[str, Any]], name: str, console: Console
+) -> None:
+    """Positional RMSE of these runs over the same runs of another study (``name``), per run:
+    the range of the per-UAV ratios and of the RMSE itself on each side."""
+    by_key = {(s["mission"], s["law"], s["adjacency"]): s for s in other}
+    table = Table(title=f"positional RMSE: this study / {name}, per UAV")
+    for col in ("run", "attitude loops", "this (m)", f"{name} (m)", "ratio"):
+        table.add_column(col, justify="left" if col in ("run", "attitude loops") else "right")
+    for s in summaries:
+        o = by_key.get((s["mission"], s["law"], s["adjacency"]))
+        label = f"{s['mission']}/{s['adjacency']}/{s['law']}"
+        if o is None or len(o["uavs"]) != len(s["uavs"]):
+            table.add_row(label, "", "", "not in " + name, "")
+            continue
+        ours = [u["pos_rmse_m"] for u in s["uavs"]]
+        theirs = [u["pos_rmse_m"] for u in o["uavs"]]
+        ratios = [a / b for a, b in zip(ours, theirs, strict=True) if a is not None and b]
+        table.add_row(
+            label,
+            f"{s.get('attitude_loop', 'mission')} / {o.get('attitude_loop', 'mission')}",
+            _range(ours, 2),
+            _range(theirs, 2),
+            _range(ratios, 2),
+        )
+    console.print(table)
+
+
+def _range(values: list[float | None], digits: int) -> str:
+    finite = [v for v in values if v is not None]
+    if not finite:
+        return "never"
+    return f"{min(finite):.{digits}f}-{max(finite):.{digits}f}"

@@ -96,3 +96,28 @@ def test_eq22_with_the_virtual_velocity_closes_x_y_with_a_bias(name):
     r = _with_reading(name, "weighted", "eq22_23_input", "virtual_velocity_error")
     final = np.linalg.norm(r.pos_err[-1], axis=0)
     assert np.all((final > 0.05) & (final < 0.15)), final
+
+
+def _pos_rmse(name, law, **options):
+    m = load_mission(f"missions/{name}.toml").with_law(law)
+    return metrics.rmse(study.run(m, **options).pos_err)
+
+
+@pytest.mark.parametrize("law", ["paper", "improved"])
+def test_law_sampled_at_50hz_moves_the_rmse_by_under_2_percent(law):
+    """The ground station's 50 Hz with the law held in between, against every 1 ms step."""
+    every_step = _pos_rmse("cube", law)
+    assert np.array_equal(_pos_rmse("cube", law, control_rate_hz=1000.0), every_step)
+    ratio = _pos_rmse("cube", law, control_rate_hz=50.0) / every_step
+    assert np.all(np.abs(ratio - 1.0) < 0.02), ratio
+    assert np.any(ratio != 1.0)
+
+
+def test_px4_attitude_loop_shortens_the_paper_laws_transient():
+    """Same position law, a PX4-like 20 rad/s attitude loop instead of the paper's double pole at
+    -1: the vehicles that start farthest off lose less ground (docs/study.md, "The attitude
+    loop"), none does much worse; for the improved law (25 vs 20 rad/s) it barely matters."""
+    ratio = _pos_rmse("cube", "paper", attitude_loop="px4") / _pos_rmse("cube", "paper")
+    assert ratio.min() < 0.5 and ratio.max() < 1.1, ratio
+    ratio = _pos_rmse("cube", "improved", attitude_loop="px4") / _pos_rmse("cube", "improved")
+    assert np.all((ratio > 0.99) & (ratio < 1.1)), ratio

@@ -25,6 +25,7 @@ from udp_ports import free_udp_ports
 from gcs.mission import Mission, load_mission
 from gcs.sequence import Phase
 from gcs.station import Options, Station
+from sim.inner import AttitudeLoopKind
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = ROOT / "missions"
@@ -146,10 +147,12 @@ def formation_time(station: Station) -> float:
     return station.clock.now() - seq.formation_t0
 
 
-def offline_rmse(mission: Mission) -> list[float]:
+def offline_rmse(mission: Mission, attitude_loop: AttitudeLoopKind = "mission") -> list[float]:
+    """Each vehicle's positional RMSE in the offline study of ``mission``."""
     from sim import study
 
-    return [u["pos_rmse_m"] for u in study.run(mission).summary()["uavs"]]
+    run = study.run(mission, attitude_loop=attitude_loop)
+    return [u["pos_rmse_m"] for u in run.summary()["uavs"]]
 
 
 def flight_budget(mission: Mission) -> float:

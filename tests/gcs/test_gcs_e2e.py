@@ -34,19 +34,17 @@ pytestmark = pytest.mark.slow
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(240)
+@pytest.mark.parametrize("law", ["paper", "improved"])
 @pytest.mark.parametrize(
-    ("name", "command", "law"),
-    [
-        ("tetrahedron", "acceleration", "improved"),
-        ("octahedron", "acceleration", "improved"),
-        ("cube", "acceleration", "improved"),
-        ("tetrahedron", "attitude", "improved"),
-    ],
+    ("command", "adjacency"), [("acceleration", "constant"), ("attitude", "weighted")]
 )
+@pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])
 async def test_mission_flies_converges_and_lands(
-    emulator: Callable[..., Any], tmp_path: Path, name: str, command: str, law: str
+    emulator: Callable[..., Any], tmp_path: Path, name: str, command: str, adjacency: str, law: str
 ) -> None:
-    mission = mission_of(name, law)
+    """Each paper mission under both laws, both commands and both adjacency modes (paired, to
+    keep CI short)."""
+    mission = mission_of(name, law).with_adjacency(adjacency)
     emu = await emulator(mission, MISSIONS / f"{name}.toml")
     station = station_for(mission, emu, tmp_path, command)
     report = await asyncio.wait_for(station.run(tmp_path / "report.json"), flight_budget(mission))
@@ -55,15 +53,19 @@ async def test_mission_flies_converges_and_lands(
     assert json.loads((tmp_path / "report.json").read_text())["mission"] == name
     finals = [v["final_pos_err_m"] for v in report["vehicles"]]
     assert all(f is not None and f < 0.10 for f in finals), finals
+    # Every vehicle's RMSE within 20 % of the offline study of the same mission, law and
+    # adjacency, its vehicles flying the attitude loop the emulator's fly (docs/gcs.md,
+    # "Flights against the study"; measured: within a few per cent).
+    ours = np.array([v["pos_rmse_m"] for v in report["vehicles"]])
+    ref = np.array(offline_rmse(mission, "px4"))
+    assert np.all(np.abs(ours / ref - 1.0) <= 0.2), (ours, ref)
     if law == "improved":
-        # The offline study flies the same law at 1 ms with exact states; over MAVLink at
-        # 50 Hz through PX4-like loops the transient is a little slower. The fleet's RMSE stays
-        # within 20 % of the study's, every vehicle's within 30 % (measured: +7 .. +25 %).
-        ours = np.array([v["pos_rmse_m"] for v in report["vehicles"]])
-        ref = np.array(offline_rmse(mission))
-        fleet_ratio = np.sqrt(np.mean(ours**2)) / np.sqrt(np.mean(ref**2))
-        assert 0.8 <= fleet_ratio <= 1.2, (ours, ref)
-        assert np.all(np.abs(ours / ref - 1.0) <= 0.3), (ours, ref)
+        # Against the study under the law's own attitude loop (25 rad/s, not the emulator's
+        # 20): the fleet's RMSE still within 20 %. The paper's slow attitude gains make the
+        # paper law's study another flight (0.4-1.05x), so that one is only reported.
+        mine = np.array(offline_rmse(mission))
+        fleet_ratio = np.sqrt(np.mean(ours**2)) / np.sqrt(np.mean(mine**2))
+        assert 0.8 <= fleet_ratio <= 1.2, (ours, mine)
     # Vehicle clock: time advances in the emulator's 10 ms control ticks, so 99 % of the ticks
     # run within one control period plus one of those of their deadline.
     assert report["tick_jitter_ms"]["p99"] <= 1000.0 / report["rate_hz"] + 10.0
