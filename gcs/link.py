@@ -750,7 +750,11 @@ class _Serial(_Redial):
 
     async def _dial(self) -> None:
         path, baud = self.endpoint.host, self.endpoint.port
-        fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except PermissionError as exc:
+            hint = "the user needs the serial devices' group: dialout on Debian and Ubuntu"
+            raise PermissionError(exc.errno, f"{exc.strerror} ({hint})") from None
         try:
             attrs = termios.tcgetattr(fd)
             speed = _baud_constant(baud)

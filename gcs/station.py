@@ -208,6 +208,7 @@ class Station:
             "malformed_datagrams": sum(link.malformed for link in self.links),
             "messages_received": sum(link.received for link in self.links),
             "messages_sent": sum(link.sent for link in self.links),
+            "messages_dropped": sum(link.dropped for link in self.links),
             "foreign_messages": self.foreign,
             "overruns": self.overruns,
         }
