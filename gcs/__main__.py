@@ -66,6 +66,10 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-status", action="store_true", help="no live status table")
 
 
+def _add_connect(p: argparse.ArgumentParser, help_text: str) -> None:
+    p.add_argument("--connect", action="append", metavar="URL", help=help_text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m gcs",
@@ -76,11 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     fly = sub.add_parser("fly", help="fly a mission file against PX4 vehicles (SITL or real)")
     fly.add_argument("mission", type=Path, help="mission file (missions/*.toml)")
-    fly.add_argument(
-        "--connect",
-        action="append",
-        metavar="URL",
-        help="udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, tcpin://HOST:PORT or "
+    _add_connect(
+        fly,
+        "udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, tcpin://HOST:PORT or "
         "serial:///dev/DEVICE[:BAUD] (MAVSDK's spellings); repeatable "
         "(default: udpin://127.0.0.1:14540+i for vehicle i, PX4 SITL's layout)",
     )
@@ -105,6 +107,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument(
         "--speed", type=_positive, default=1.0, help="emulator speed-up (the GCS follows it)"
+    )
+    _add_connect(
+        demo,
+        "where the GCS listens, as for fly; with --sim-arg=--remote-port=P the emulator sends "
+        "there instead of PX4 SITL's 14540+i",
+    )
+    demo.add_argument(
+        "--no-study",
+        action="store_true",
+        help="do not set the flight beside the offline study of the same mission",
     )
     demo.add_argument(
         "--sim-arg",
@@ -192,6 +204,23 @@ async def _demo(
         sim_log.close()
 
 
+def _beside_the_study(report: dict[str, Any], mission: Mission, console: Console) -> None:
+    """Each vehicle's positional RMSE in the offline study of the same mission, law and
+    adjacency, its vehicles on the emulator's attitude loop (docs/study.md, "The attitude
+    loop"), added to the report beside the flight's."""
+    from sim import study
+
+    console.print("the offline study of the same mission (attitude loop px4) ...")
+    run = study.run(mission, attitude_loop="px4")
+    for vehicle, uav in zip(report["vehicles"], run.summary()["uavs"], strict=True):
+        vehicle["study_pos_rmse_m"] = uav["pos_rmse_m"]
+    report["study"] = {
+        "attitude_loop": "px4",
+        "law": mission.control.law,
+        "adjacency": mission.graph.adjacency,
+    }
+
+
 def _print_report(report: dict[str, Any], console: Console) -> None:
     print(json.dumps(report, indent=2))
     console.print(report_table(report))
@@ -213,6 +242,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             coro = _fly(mission, options, console)
         report = asyncio.run(coro)
+        assert options.log_dir is not None
+        # Only a whole formation phase flown by the slots' own vehicles compares with the study.
+        if demo and not args.no_study and report["outcome"] == "ok" and not report["released"]:
+            _beside_the_study(report, mission, console)
+            (options.log_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     except (MissionError, LinkError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -220,8 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     _print_report(report, console)
-    if options.log_dir is not None:
-        console.print(f"logs and report in {options.log_dir}")
+    console.print(f"logs and report in {options.log_dir}")
     if report["outcome"] == "aborted":
         return 130
     return 0 if report["outcome"] == "ok" else 1

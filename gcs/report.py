@@ -153,24 +153,28 @@ def status_table(fleet: Fleet, recorder: Recorder, phase: str, now: float) -> Ta
 
 
 def report_table(report: dict[str, Any]) -> Table:
-    """The JSON report as a table: one row per vehicle."""
+    """The JSON report as a table: one row per vehicle (and the offline study's RMSE beside the
+    flight's, when the demo added it)."""
     jit = report["tick_jitter_ms"]
     table = Table(
         title=f"{report['mission']} ({report['command']}, {report['rate_hz']:g} Hz): "
         f"{report.get('outcome', '?')}; tick jitter p50 {jit['p50']:.1f} / p99 {jit['p99']:.1f} ms"
     )
-    for col in ("slot", "sysid", "RMSE m", "RMSE after 10 s m", "final error m", "ticks", "stale"):
+    keys = ["pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m"]
+    heads = ["RMSE m", "RMSE after 10 s m", "final error m"]
+    study = "study" in report
+    if study:
+        keys.insert(1, "study_pos_rmse_m")
+        heads[1:1] = ["study RMSE m", "/ study"]
+    for col in ("slot", "sysid", *heads, "ticks", "stale"):
         table.add_column(col, justify="right")
     for v in report["vehicles"]:
+        cells = ["-" if v.get(key) is None else f"{v[key]:.3f}" for key in keys]
+        if study:
+            ours, ref = v["pos_rmse_m"], v.get("study_pos_rmse_m")
+            cells.insert(2, f"{ours / ref:.2f}" if ours is not None and ref else "-")
         table.add_row(
-            str(v["slot"]),
-            str(v["sysid"]),
-            *(
-                "-" if v[key] is None else f"{v[key]:.3f}"
-                for key in ("pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m")
-            ),
-            str(v["ticks_sent"]),
-            str(v["stale_events"]),
+            str(v["slot"]), str(v["sysid"]), *cells, str(v["ticks_sent"]), str(v["stale_events"])
         )
     return table
 

@@ -51,7 +51,7 @@ def test_help_and_version() -> None:
     ("args", "message"),
     [
         (["fly", "missing.toml"], "missing.toml: no such mission file"),
-        (["fly", TETRA, "--connect", "tcp://1.2.3.4:5"], "expected udpin://HOST:PORT"),
+        (["fly", TETRA, "--connect", "ftp://127.0.0.1:5"], "expected udpin://HOST:PORT"),
         (["fly", TETRA, "--connect", "udpin://127.0.0.1:99999"], "port in 1..65535"),
         (["fly", TETRA, "--signing-key", "no-such-key"], "signing key no-such-key: cannot read"),
         (["fly", TETRA, "--command", "thrust"], "invalid choice: 'thrust'"),

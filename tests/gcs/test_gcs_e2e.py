@@ -28,6 +28,7 @@ from e2e_harness import (
     station_for,
     until,
 )
+from udp_ports import free_udp_ports
 
 pytestmark = pytest.mark.slow
 
@@ -185,3 +186,28 @@ async def test_ctrl_c_lands_everyone(emulator: Callable[..., Any], tmp_path: Pat
     assert "Ctrl-C: landing all vehicles" in stderr.decode()
     assert json.loads(stdout)["outcome"] == "aborted"
     assert (tmp_path / "flight.tlog").stat().st_size > 0 and (tmp_path / "ticks.csv").exists()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(240)
+async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
+    """``python -m gcs demo`` (the README's main command) on private ports: it starts the
+    emulator, flies, lands, and reports every vehicle's RMSE beside the offline study's."""
+    mission = mission_of("tetrahedron", "paper")
+    gcs_base, vehicle_base = free_udp_ports(mission.n), free_udp_ports(mission.n)
+    cmd = [sys.executable, "-m", "gcs", "demo", str(MISSIONS / "tetrahedron.toml")]
+    cmd += ["--speed", "2", "--no-status", "--log", str(tmp_path)]
+    cmd += [f"--connect=udpin://127.0.0.1:{gcs_base + i}" for i in range(mission.n)]
+    cmd += [f"--sim-arg=--local-port={vehicle_base}", f"--sim-arg=--remote-port={gcs_base}"]
+    cmd += ["--sim-arg=--remote-port-max=65535"]
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT
+    )
+    stdout, stderr = await asyncio.wait_for(proc.communicate(), flight_budget(mission))
+    assert proc.returncode == 0, stderr.decode()[-3000:]
+    report = json.loads(stdout)
+    assert report == json.loads((tmp_path / "report.json").read_text())
+    assert report["study"] == {"attitude_loop": "px4", "law": "paper", "adjacency": "constant"}
+    ratios = [v["pos_rmse_m"] / v["study_pos_rmse_m"] for v in report["vehicles"]]
+    assert all(abs(r - 1.0) <= 0.2 for r in ratios), ratios
+    assert "/ study" in stderr.decode()
