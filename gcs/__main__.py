@@ -243,8 +243,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             coro = _fly(mission, options, console)
         report = asyncio.run(coro)
         assert options.log_dir is not None
-        # Only a whole formation phase flown by the slots' own vehicles compares with the study.
-        if demo and not args.no_study and report["outcome"] == "ok" and not report["released"]:
+        # Only a whole formation phase flown by the slots' own vehicles (each starting where the
+        # study starts it: no discovery order) compares with the study.
+        comparable = report["outcome"] == "ok" and not report["released"]
+        if demo and not args.no_study and comparable and mission.gcs.assign != "discovery":
             _beside_the_study(report, mission, console)
             (options.log_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     except (MissionError, LinkError, UsageError) as exc:
