@@ -53,14 +53,56 @@ def spanning_tree_root(a: np.ndarray) -> int | None:
 
     A directed spanning tree exists iff such a root exists (Section 2.1, condition 1).
     """
+    root = _root_index(np.ascontiguousarray(a, dtype=np.float64))
+    return None if root < 0 else int(root)
+
+
+@jit
+def _root_index(a: np.ndarray) -> int:
+    """O(N^2) on the matrix: depth-first searches over j -> i (a_ij > 0) until every vertex is
+    visited; the start of the last search lies in a source component of the graph's
+    condensation, so if any root exists it is one. One more search from it decides; -1: none.
+    (The boolean closure by squaring cost 10-15 ms per tick at 254 vehicles.)"""
     n = a.shape[0]
-    reach = (a.T > 0) | np.eye(n, dtype=bool)  # reach[j, i]: one hop j -> i
-    closure = reach.copy()
-    for _ in range(max(1, int(np.ceil(np.log2(max(n, 2)))) + 1)):
-        c = closure.astype(np.float64)  # BLAS matmul; integer matmul is ~100x slower
-        closure = closure | ((c @ c) > 0.0)
-    roots = np.flatnonzero(closure.all(axis=1))
-    return int(roots[0]) if roots.size else None
+    if n == 0:
+        return -1
+    visited = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    cursor = np.zeros(n, dtype=np.int64)
+    candidate = 0
+    for start in range(n):
+        if visited[start]:
+            continue
+        candidate = start
+        visited[start] = True
+        stack[0] = start
+        top = 0
+        while top >= 0:
+            j = stack[top]
+            while cursor[j] < n and (a[cursor[j], j] <= 0.0 or visited[cursor[j]]):
+                cursor[j] += 1
+            if cursor[j] < n:
+                i = cursor[j]
+                visited[i] = True
+                top += 1
+                stack[top] = i
+            else:
+                top -= 1
+    seen = np.zeros(n, dtype=np.bool_)
+    seen[candidate] = True
+    stack[0] = candidate
+    top = 0
+    count = 1
+    while top >= 0:
+        j = stack[top]
+        top -= 1
+        for i in range(n):
+            if a[i, j] > 0.0 and not seen[i]:
+                seen[i] = True
+                count += 1
+                top += 1
+                stack[top] = i
+    return candidate if count == n else -1
 
 
 def has_spanning_tree(a: np.ndarray) -> bool:

@@ -45,6 +45,33 @@ def test_spanning_tree_root_and_its_absence():
     # a directed ring has every vehicle as a root
     ring = np.roll(np.eye(5), 1, axis=1)
     assert topology.has_spanning_tree(ring)
+    assert topology.spanning_tree_root(np.zeros((0, 0))) is None
+    assert topology.spanning_tree_root(np.zeros((1, 1))) == 0
+
+
+def _roots_by_closure(a: np.ndarray) -> set[int]:
+    """Every vertex that reaches all others (Warshall's closure): the reference."""
+    n = a.shape[0]
+    reach = (a.T > 0) | np.eye(n, dtype=bool)  # reach[j, i]: j -> i
+    for k in range(n):
+        reach |= reach[:, [k]] & reach[[k], :]
+    return set(np.flatnonzero(reach.all(axis=1)).tolist())
+
+
+@pytest.mark.parametrize("density", [0.02, 0.05, 0.1, 0.3])
+def test_spanning_tree_root_agrees_with_the_closure_on_random_graphs(density):
+    rng = np.random.default_rng(int(density * 100))
+    found = 0
+    for _ in range(200):
+        n = int(rng.integers(1, 40))
+        a = (rng.random((n, n)) < density).astype(float) * rng.random((n, n))
+        np.fill_diagonal(a, 0.0)
+        roots = _roots_by_closure(a)
+        root = topology.spanning_tree_root(a)
+        assert (root is None) == (not roots), (a, roots)
+        assert root is None or root in roots
+        found += bool(roots)
+    assert 0 < found < 200  # both outcomes drawn
 
 
 @pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])

@@ -217,7 +217,7 @@ def test_warm_up_compiles_every_kernel_of_a_formation_tick() -> None:
     station calls it before opening links, so the first formation tick does not compile (a
     multi-second stall of the event loop, past PX4's offboard-loss timeout)."""
     code = f"""
-from gcs import formation, law
+from gcs import formation, law, topology
 from gcs.fleet import Fleet
 from gcs.mission import load_mission
 from gcs.sequence import Sequence
@@ -225,6 +225,7 @@ m = load_mission({str(MISSIONS / "cube.toml")!r})
 kernels = (formation.formation_step, law.limit_thrust_vectors)
 assert not any(k.signatures for k in kernels), "compiled before warm_up"
 Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
+kernels += (topology._root_index,)  # also run by the mission's own checks, on loading
 assert all(k.signatures for k in kernels), [k.signatures for k in kernels]
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
