@@ -19,9 +19,14 @@ per datagram, FACTS.md), so every peer's parse state, sequence number and signin
 apart. A stream (TCP connection, serial port) is one peer with one codec whose parse buffer
 carries a packet split across reads over to the next read.
 
-With a signing key every outgoing packet is signed and unsigned or badly signed incoming packets
-are dropped (pymavlink's MAVLink 2 signing, no ``allow_unsigned_callback``). Bytes that do not
-parse are counted and dropped with a message naming the peer; they are never fatal. Every packet
+With a signing key every outgoing packet is signed, its timestamp never behind the wall clock, and
+incoming packets that are unsigned, badly signed, replayed or of a message id pymavlink cannot
+check are dropped (pymavlink's MAVLink 2 signing, with the signature compared before the
+timestamp as PX4's MAVLink C library does: see :class:`PeerCodec`). The emulator decodes with the
+same codec and PX4's short list of messages taken unsigned. Bytes that do not parse are counted
+and dropped with a warning naming the peer; they are never fatal. Signing rejections are counted
+the same way but logged as the first of each reason per peer, then a summary every
+:data:`REJECTION_SUMMARY_S` (a wrong key rejects every packet). Every packet
 that parsed, both directions, goes to an optional tlog tap in pymavlink's format (8-byte
 big-endian microseconds since the epoch, then the raw packet), which ``mavlogdump.py`` and
 QGroundControl read.
@@ -32,14 +37,16 @@ from __future__ import annotations
 import asyncio
 import errno
 import hashlib
+import hmac
 import logging
 import os
 import socket
 import struct
 import termios
 import time
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, ClassVar, cast
 
@@ -85,11 +92,47 @@ SERIAL_QUEUE_S = 0.25
 TCP_QUEUE_BYTES = 16384
 MIN_QUEUE_BYTES = 512  # at least one whole packet (280 bytes at most)
 DROP_WARNING_PERIOD_S = 5.0
+# Signing rejections from one peer: the first of each reason is logged at once, the rest as one
+# summary line per peer this often (a GCS with the wrong key would otherwise log every packet).
+REJECTION_SUMMARY_S = 5.0
+
+# pymavlink's reason (MAVError text) for a packet its signing check refused: unsigned, signed with
+# another key, or a timestamp not newer than its stream's last.
+BAD_SIGNATURE = "Invalid signature"
+# PeerCodec's reason for a message id pymavlink has no definition for, seen while a key is set:
+# pymavlink returns such packets without checking their signature.
+UNKNOWN_MESSAGE = "unknown message id"
 
 
 def signing_timestamp() -> int:
     """Now as a MAVLink 2 signing timestamp (10 us units since 2015-01-01 UTC)."""
     return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+
+
+def signing_rejection(reason: str) -> str | None:
+    """The signing rejection a :meth:`PeerCodec.decode` reason names (:data:`BAD_SIGNATURE` or
+    :data:`UNKNOWN_MESSAGE`), or None if it names malformed data."""
+    if reason == BAD_SIGNATURE:
+        return BAD_SIGNATURE
+    return UNKNOWN_MESSAGE if reason.startswith(UNKNOWN_MESSAGE) else None
+
+
+def carries_signature(msg: Message) -> bool:
+    """Whether ``msg`` arrived as a signed MAVLink 2 packet (checked or not: a codec without a key
+    takes signed packets without looking at the signature)."""
+    buf = msg.get_msgbuf()
+    return (
+        len(buf) > 2
+        and buf[0] == mavlink.PROTOCOL_MARKER_V2
+        and bool(buf[2] & mavlink.MAVLINK_IFLAG_SIGNED)
+    )
+
+
+def _message_id(packet: bytes | bytearray) -> int:
+    """The message id in a MAVLink 2 (24-bit, bytes 7-9) or MAVLink 1 (byte 5) header."""
+    if packet[0] == mavlink.PROTOCOL_MARKER_V2:
+        return int.from_bytes(packet[7:10], "little")
+    return int(packet[5])
 
 
 class LinkError(ValueError):
@@ -193,10 +236,17 @@ class Tlog:
 
 
 class PeerCodec:
-    """pymavlink's codec for one peer: parse state, outgoing sequence and signing (sans-I/O).
+    """pymavlink's codec for one peer: parse state, outgoing sequence and signing (sans-I/O). The
+    ground station and the emulator both use it, so both enforce signing the same way.
 
     ``stream`` keeps a packet's leading bytes for the next :meth:`decode` (TCP, serial); without
     it every call is one datagram and bytes left over are a truncated packet.
+
+    With ``signing_key`` every packet :meth:`encode` makes is signed, and :meth:`decode` takes only
+    packets signed with the key, in increasing timestamp order per (link id, system, component)
+    stream, plus unsigned or wrongly signed ones whose message id is in ``accept_unsigned`` (PX4's
+    allowlist, for the emulator; empty for the GCS). Without a key everything that parses is
+    taken, signed or not, and ``accept_unsigned`` means nothing.
     """
 
     def __init__(
@@ -206,28 +256,78 @@ class PeerCodec:
         signing_key: bytes | None = None,
         *,
         stream: bool = False,
+        accept_unsigned: frozenset[int] = frozenset(),
     ) -> None:
         self.stream = stream
+        self.accept_unsigned = accept_unsigned  # message ids taken unsigned while a key is set
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
         if signing_key is not None:
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = signing_timestamp()
+            signing = self.mav.signing
+            signing.secret_key = signing_key
+            signing.sign_outgoing = True
+            signing.timestamp = signing_timestamp()
+            if accept_unsigned:
+                signing.allow_unsigned_callback = self._accepts_unsigned
+            self._check_signature_first()
+
+    @property
+    def signing(self) -> bool:
+        """Whether a key is set (outgoing packets signed, incoming ones checked)."""
+        return self.mav.signing.secret_key is not None
+
+    def _accepts_unsigned(self, _mav: mavlink.MAVLink, msgid: int) -> bool:
+        return msgid in self.accept_unsigned
+
+    def _check_signature_first(self) -> None:
+        """Make this codec's pymavlink object compare a packet's signature before it looks at the
+        packet's timestamp (this object only: pymavlink itself is left alone).
+
+        pymavlink 2.4.50's ``check_signature`` records a stream's timestamp before it compares the
+        signature, so one forged packet under a peer's (link id, system, component) with a
+        timestamp in the future would make every genuine packet after it look like a replay. The
+        MAVLink C library that PX4 uses compares first; so do we, then let pymavlink do its
+        timestamp bookkeeping for packets that are genuine.
+        """
+        mav = self.mav
+        timestamp_check = mav.check_signature  # pymavlink's: replay window, then signature
+
+        def signature_first(msgbuf: bytearray, system: int, component: int) -> bool:
+            key = mav.signing.secret_key
+            assert key is not None
+            expected = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+            return hmac.compare_digest(expected, bytes(msgbuf[-6:])) and bool(
+                timestamp_check(msgbuf, system, component)
+            )
+
+        mav.check_signature = signature_first  # type: ignore[method-assign]
 
     def encode(self, msg: Message) -> bytes:
-        """Pack ``msg`` as MAVLink 2 from this GCS, signed if a key is set."""
+        """Pack ``msg`` as MAVLink 2 from this codec's ids, signed if a key is set."""
+        signing = self.mav.signing
+        if signing.sign_outgoing:
+            # pymavlink counts one 10 us tick per packet, far slower than time passes: after an
+            # hour's flight the timestamp would be most of an hour behind, and a PX4 that
+            # restarted having seen later timestamps takes a "new stream" more than a minute
+            # behind its own time for a replay. Never behind the wall clock, always increasing.
+            signing.timestamp = max(signing.timestamp, signing_timestamp())
         packet = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         return packet
 
     def decode(self, data: bytes) -> tuple[list[Message], list[str]]:
-        """(messages, reasons for every rejected chunk) of one datagram or one read."""
+        """(messages, reasons for every rejected chunk) of one datagram or one read; a signing
+        rejection's reason is one :func:`signing_rejection` names."""
         messages: list[Message] = []
         errors: list[str] = []
         for msg in self.mav.parse_buffer(data) or []:
             if isinstance(msg, mavlink.MAVLink_bad_data):
                 errors.append(str(msg.reason))
+            elif isinstance(msg, mavlink.MAVLink_unknown) and self.signing:
+                # pymavlink returns ids it has no definition for before its signature check; PX4
+                # takes an unknown message only signed with its key. Nothing here could use one.
+                msgid = _message_id(msg.get_msgbuf())
+                errors.append(f"{UNKNOWN_MESSAGE} {msgid} (its signature cannot be checked)")
             else:
                 messages.append(msg)
         if not self.stream and self.pending:
@@ -248,6 +348,79 @@ class PeerCodec:
         self.mav.buf = bytearray()
         self.mav.buf_index = 0
         self.mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+
+@dataclass
+class RejectionSummary:
+    """Rejections from one peer that were counted but not logged one by one: how many of each
+    reason, over how many seconds since the peer's last line."""
+
+    reasons: Counter[str]
+    seconds: float
+
+    @property
+    def count(self) -> int:
+        return sum(self.reasons.values())
+
+    def __str__(self) -> str:
+        kinds = ", ".join(f"{reason} x{n}" for reason, n in self.reasons.most_common())
+        return f"{self.count} more rejected in the last {round(self.seconds, 1):g} s ({kinds})"
+
+
+@dataclass
+class _PeerRejections:
+    """What :class:`RejectionLog` remembers of one peer."""
+
+    last_line: float  # clock time of the peer's last first-of-a-reason line or summary
+    seen: set[str] = field(default_factory=set)  # reasons already logged in full
+    held: Counter[str] = field(default_factory=Counter)  # rejections since the last summary
+
+
+class RejectionLog:
+    """Which signing rejections a link logs (sans-I/O): the first of each reason from each peer
+    at once, every further one folded into at most one summary per peer each ``period_s``, due
+    at the first rejection that arrives after the period (there is no timer); :meth:`flush`
+    hands over what is still held. ``clock`` is monotonic seconds (injected by tests)."""
+
+    def __init__(
+        self, period_s: float = REJECTION_SUMMARY_S, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        self.period_s = period_s
+        self.clock = clock
+        self._peers: dict[Addr, _PeerRejections] = {}
+
+    def note(self, peer: Addr, reasons: list[str]) -> tuple[list[str], RejectionSummary | None]:
+        """Count the rejections of one datagram or read from ``peer`` (reasons as
+        :func:`signing_rejection` names them): (the reasons to log in full now, first from this
+        peer; the summary due now, or None)."""
+        now = self.clock()
+        state = self._peers.get(peer)
+        if state is None:
+            state = self._peers[peer] = _PeerRejections(last_line=now)
+        new: list[str] = []
+        for reason in reasons:
+            if reason in state.seen:
+                state.held[reason] += 1
+            else:
+                state.seen.add(reason)
+                new.append(reason)
+        if state.held and now - state.last_line >= self.period_s:
+            summary = RejectionSummary(state.held, now - state.last_line)
+            state.held, state.last_line = Counter(), now
+            return new, summary
+        return new, None
+
+    def flush(self) -> list[tuple[Addr, RejectionSummary]]:
+        """Every peer's rejections not yet summarised (the link is closing), and forget them."""
+        now = self.clock()
+        out = [
+            (peer, RejectionSummary(state.held, now - state.last_line))
+            for peer, state in self._peers.items()
+            if state.held
+        ]
+        for state in self._peers.values():
+            state.held, state.last_line = Counter(), now
+        return out
 
 
 OnMessage = Callable[["Link", Message, Addr], None]
@@ -280,6 +453,8 @@ class Link:
         # one): one codec keeps sequence numbers and signing replay state across reconnections.
         self._stream_codec = self._new_codec() if self.carrier.stream else None
         self.malformed = 0  # rejected chunks: garbage runs, bad CRCs or signatures, truncations
+        self.rejections = RejectionLog()  # which signing rejections get a log line
+        self._signing_hinted: set[Addr] = set()  # peers told they sign while we have no key
         self.received = 0
         self.sent = 0
         self.dropped = 0  # outgoing packets a stream could not take (see TCP_QUEUE_BYTES)
@@ -320,19 +495,55 @@ class Link:
         messages, errors = self._codec(addr).decode(data)
         if errors:
             self.malformed += len(errors)
+            self._log_errors(errors, addr, len(data))
+        if (
+            self.signing_key is None
+            and addr not in self._signing_hinted
+            and any(carries_signature(m) for m in messages)
+        ):
+            self._signing_hinted.add(addr)
             log.warning(
-                "%s: dropped malformed data from %s:%d (%d bytes read): %s",
+                "%s: %s:%d signs its packets (MAVLink 2 signing); if commands go unanswered, "
+                "pass --signing-key",
                 self.endpoint.url,
-                addr[0],
-                addr[1],
-                len(data),
-                "; ".join(errors),
+                *addr,
             )
         for msg in messages:
             if self.tlog is not None:
                 self.tlog.write(bytes(msg.get_msgbuf()))
             self.received += 1
             self.on_message(self, msg, addr)
+
+    def _log_errors(self, errors: list[str], addr: Addr, size: int) -> None:
+        """Malformed data: one warning per datagram or read (rare, and each one tells something).
+        Signing rejections: through :attr:`rejections`, since a wrong key rejects every packet."""
+        url = self.endpoint.url
+        malformed = [e for e in errors if signing_rejection(e) is None]
+        if malformed:
+            log.warning(
+                "%s: dropped malformed data from %s:%d (%d bytes read): %s",
+                url,
+                *addr,
+                size,
+                "; ".join(malformed),
+            )
+        rejected = [kind for e in errors if (kind := signing_rejection(e)) is not None]
+        if not rejected:
+            return
+        new, summary = self.rejections.note(addr, rejected)
+        if new:
+            full = [next(e for e in errors if signing_rejection(e) == kind) for kind in new]
+            log.warning(
+                "%s: rejected by signing from %s:%d (%d bytes read): %s; further rejections "
+                "from it are summarised every %g s",
+                url,
+                *addr,
+                size,
+                "; ".join(full),
+                self.rejections.period_s,
+            )
+        if summary is not None:
+            log.warning("%s: %s:%d: %s", url, *addr, summary)
 
     def new_connection(self, peer: Addr) -> None:
         """A stream's carrier (re)connected to ``peer``: a packet cut by the last connection is
@@ -357,6 +568,8 @@ class Link:
 
     def close(self) -> None:
         self.carrier.close()
+        for addr, summary in self.rejections.flush():
+            log.warning("%s: %s:%d: %s", self.endpoint.url, *addr, summary)
 
 
 def _describe(exc: BaseException) -> str:

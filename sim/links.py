@@ -18,13 +18,14 @@ it carries a valid signature with that key, or is one of the messages PX4 takes 
 (:data:`UNSIGNED_ACCEPTED`); anything else is dropped and counted (``stats["rejected"]``). Only a
 correctly signed datagram moves a vehicle's reply address, so an unsigned injector cannot divert
 the telemetry either. Packets are decoded with the ground station's codec
-(:class:`gcs.link.PeerCodec`), one per socket.
+(:class:`gcs.link.PeerCodec`), one per socket, which also does the signing checks: signature
+compared before timestamp (a forged future timestamp cannot lock the GCS out), unknown message
+ids refused while a key is set, :data:`UNSIGNED_ACCEPTED` as its ``accept_unsigned``.
 """
 
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import os
 from collections.abc import Callable
 from typing import Any
@@ -34,7 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
-from gcs.link import PeerCodec
+from gcs.link import PeerCodec, signing_rejection
 
 Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
@@ -45,36 +46,15 @@ Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
 UNSIGNED_ACCEPTED = frozenset(
     {mav.MAVLINK_MSG_ID_RADIO_STATUS, mav.MAVLINK_MSG_ID_ADSB_VEHICLE, mav.MAVLINK_MSG_ID_COLLISION}
 )
-# pymavlink's reason for a packet refused by its signing check (MAVError text).
-_BAD_SIGNATURE = "Invalid signature"
-
-
-def _check_signature_first(codec: PeerCodec, key: bytes) -> None:
-    """Make ``codec`` compare a packet's signature before it looks at the packet's timestamp.
-
-    pymavlink 2.4.50 records a stream's timestamp before comparing the signature, so a forged
-    packet with the ground station's ids and a timestamp in the future would make every genuine
-    packet after it look like a replay; the MAVLink C library that PX4 uses compares first.
-    """
-    mavlink = codec.mav
-    check = mavlink.check_signature
-
-    def signature_then_timestamp(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        expected = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
-        return expected == bytes(msgbuf[-6:]) and check(msgbuf, src_system, src_component)
-
-    mavlink.check_signature = signature_then_timestamp  # type: ignore[method-assign]
 
 
 def receiver(sysid: int, signing_key: bytes | None) -> PeerCodec:
     """The decoding codec of one socket serving vehicle ``sysid`` (or the first of a shared
     socket): without a key it takes every valid packet, with one only correctly signed packets
     and :data:`UNSIGNED_ACCEPTED`."""
-    codec = PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1, signing_key)
-    if signing_key is not None:
-        codec.mav.signing.allow_unsigned_callback = lambda _mav, msgid: msgid in UNSIGNED_ACCEPTED
-        _check_signature_first(codec, signing_key)
-    return codec
+    return PeerCodec(
+        sysid, px4.MAV_COMP_ID_AUTOPILOT1, signing_key, accept_unsigned=UNSIGNED_ACCEPTED
+    )
 
 
 def decode(codec: PeerCodec, data: bytes) -> tuple[list[Any], str | None]:
@@ -86,20 +66,13 @@ def decode(codec: PeerCodec, data: bytes) -> tuple[list[Any], str | None]:
     except Exception:  # pymavlink raises MAVError and assorted struct errors on bad input
         # Forget the half-parsed packet, as PeerCodec does with a truncated datagram; the
         # signing streams (replay protection) stay.
-        codec.mav.buf = bytearray()
-        codec.mav.buf_index = 0
-        codec.mav.expected_length = mav.HEADER_LEN_V1 + 2
+        codec.reset()
         return [], "malformed"
     if errors:
-        return [], "rejected" if all(e == _BAD_SIGNATURE for e in errors) else "malformed"
+        rejected = all(signing_rejection(e) is not None for e in errors)
+        return [], "rejected" if rejected else "malformed"
     if not msgs:
         return [], "malformed"
-    if codec.mav.signing.secret_key is not None and any(
-        isinstance(m, mav.MAVLink_unknown) for m in msgs
-    ):
-        # pymavlink skips the signature check of message ids it has no definition for; PX4
-        # takes unknown messages only signed with its key. Nothing here could use one anyway.
-        return [], "rejected"
     return msgs, None
 
 

@@ -15,7 +15,8 @@ It mirrors what PX4 SITL 1.17 does on its API link (FACTS.md, docs/px4-conforman
 
 Time ``t`` is the vehicle's time since boot in seconds, passed in by the caller. Packets are
 encoded with the ground station's codec (:class:`gcs.link.PeerCodec`); after
-:meth:`MavFace.sign_with` every one is signed, as PX4 does once a key is on its SD card.
+:meth:`MavFace.sign_with` every one is signed, timestamps on the wall clock, as PX4 does once a
+key is on its SD card.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
-from gcs.link import PeerCodec, signing_timestamp
+from gcs.link import PeerCodec
 from gcs.px4 import AckResult
 from sim.autopilot import FORCE_DISARM_MAGIC, Autopilot, Demand, DemandKind, Text
 from sim.params import Params
@@ -122,12 +123,8 @@ class MavFace:
         self.signed = True
 
     def _send(self, msg: mav.MAVLink_message) -> None:
-        if self.signed:
-            # pymavlink only counts one 10 us tick per packet; keep the signing timestamp on the
-            # wall clock, or a ground station starting a minute later takes us for a replay
-            # ("new stream" more than a minute behind its own time).
-            signing = self._codec.mav.signing
-            signing.timestamp = max(signing.timestamp, signing_timestamp())
+        # A signed codec keeps its signing timestamp on the wall clock (PeerCodec.encode), or a
+        # ground station starting a minute later would take us for a replay.
         self._packets.append(self._codec.encode(msg))
 
     def _flush(self) -> list[bytes]:

@@ -1,4 +1,5 @@
-"""The datagram edge over real UDP on 127.0.0.1: codec, tlog tap, malformed input, signing."""
+"""The datagram edge over real UDP on 127.0.0.1: codec, tlog tap, malformed input, signing (the
+codec's checks on real pymavlink packets, and what a link logs of them)."""
 
 from __future__ import annotations
 
@@ -15,17 +16,24 @@ from udp_ports import free_udp_ports
 
 from gcs import px4
 from gcs.link import (
+    BAD_SIGNATURE,
+    UNKNOWN_MESSAGE,
     Endpoint,
     Link,
     LinkError,
+    PeerCodec,
+    RejectionLog,
     Tlog,
     load_signing_key,
     parse_url,
+    signing_rejection,
     signing_timestamp,
 )
 from gcs.vehicle import Vehicle
 
 KEY = bytes(range(32))
+WRONG = b"\x5a" * 32  # a forger's or a misconfigured GCS's key
+TEN_MINUTES = 600 * 100_000  # in signing timestamp units (10 us)
 
 
 def free_port() -> int:
@@ -241,3 +249,210 @@ async def test_station_keeps_its_report_when_a_link_cannot_open(tmp_path: Path) 
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["outcome"] == "error" and "LinkError" in report["failure"]
     assert (tmp_path / "flight.tlog").exists() and (tmp_path / "ticks.csv").exists()
+
+
+def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
+    """(message types, rejection reasons) of one datagram through ``codec``."""
+    msgs, errors = codec.decode(packet)
+    return [m.get_type() for m in msgs], errors
+
+
+def with_message_id(packet: bytes, msgid: int) -> bytes:
+    """``packet`` (MAVLink 2) relabelled as message ``msgid``; its CRC and signature are left."""
+    data = bytearray(packet)
+    data[7:10] = msgid.to_bytes(3, "little")
+    return bytes(data)
+
+
+def signed_timestamp(packet: bytes) -> int:
+    """The 48-bit timestamp of a signed MAVLink 2 packet (the 6 bytes before the signature)."""
+    return int.from_bytes(packet[-12:-6], "little")
+
+
+@pytest.mark.parametrize("stream", [False, True], ids=["datagrams", "stream"])
+def test_a_forged_future_timestamp_does_not_lock_out_the_genuine_peer(stream: bool) -> None:
+    """A packet with vehicle 1's ids and link id, another key and a timestamp ten minutes ahead
+    (what an injector behind a router or on the same radio can send): rejected, and the genuine
+    vehicle's next packets are still taken, since the signature is compared first."""
+    gcs = PeerCodec(255, 190, KEY, stream=stream)
+    vehicle = PeerCodec(1, 1, KEY)
+    forger = PeerCodec(1, 1, WRONG)
+    forger.mav.signing.timestamp = signing_timestamp() + TEN_MINUTES
+    assert kinds(gcs, vehicle.encode(heartbeat())) == (["HEARTBEAT"], [])
+    forged = forger.encode(heartbeat())
+    assert kinds(gcs, forged) == ([], [BAD_SIGNATURE])
+    for _ in range(3):
+        msgs, errors = gcs.decode(vehicle.encode(heartbeat()))
+        assert errors == [] and [m.get_type() for m in msgs] == ["HEARTBEAT"], errors
+        assert msgs[0].get_signed()
+    # Nor did the forged timestamp reach what the GCS signs with.
+    assert gcs.mav.signing.timestamp < signed_timestamp(forged)
+    # Replay protection still holds for genuine packets: the same packet twice is refused.
+    packet = vehicle.encode(heartbeat())
+    assert kinds(gcs, packet) == (["HEARTBEAT"], [])
+    assert kinds(gcs, packet) == ([], [BAD_SIGNATURE])
+
+
+def test_with_a_key_unknown_message_ids_are_rejected_and_the_allowlist_is_opt_in() -> None:
+    """pymavlink hands over ids it has no definition for without checking their signature; with
+    a key they are refused whatever they carry. Only a codec given ``accept_unsigned`` (the
+    emulator's PX4 allowlist) takes those ids unsigned."""
+    gcs = PeerCodec(255, 190, KEY)
+    command = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    reason = f"{UNKNOWN_MESSAGE} 60000 (its signature cannot be checked)"
+    for key in (None, KEY, WRONG):
+        unknown = with_message_id(PeerCodec(1, 1, key).encode(command), 60000)
+        assert kinds(gcs, unknown) == ([], [reason]), key
+    assert signing_rejection(reason) == UNKNOWN_MESSAGE
+    assert signing_rejection(BAD_SIGNATURE) == BAD_SIGNATURE
+    assert signing_rejection("invalid MAVLink CRC in msgID 0 0x1234 should be 0x4321") is None
+    # Without a key nothing is checked: the unknown message is handed over as before.
+    unsigned_unknown = with_message_id(PeerCodec(1, 1).encode(command), 60000)
+    assert kinds(PeerCodec(255, 190), unsigned_unknown) == (["UNKNOWN_60000"], [])
+
+    radio = mavlink.MAVLink_radio_status_message(200, 190, 90, 80, 30, 0, 0)
+    unsigned = PeerCodec(1, 1)
+    allowing = PeerCodec(
+        1, 1, KEY, accept_unsigned=frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
+    )
+    assert kinds(allowing, unsigned.encode(radio)) == (["RADIO_STATUS"], [])
+    assert kinds(allowing, unsigned.encode(heartbeat())) == ([], [BAD_SIGNATURE])
+    assert kinds(gcs, unsigned.encode(radio)) == ([], [BAD_SIGNATURE])
+
+
+def test_signed_packets_keep_their_timestamp_on_the_wall_clock() -> None:
+    """pymavlink adds one 10 us tick per packet sent; after an hour's flight that leaves the
+    timestamp most of an hour behind, and a PX4 that restarted (its own timestamp on the wall
+    clock) takes a new stream more than a minute behind for a replay. The codec never falls
+    behind the wall clock."""
+    codec = PeerCodec(255, 190, KEY)
+    codec.mav.signing.timestamp = signing_timestamp() - 3600 * 100_000  # an hour of ticks behind
+    before = signing_timestamp()
+    packets = [codec.encode(heartbeat()) for _ in range(3)]
+    stamps = [signed_timestamp(p) for p in packets]
+    assert before <= stamps[0] < stamps[1] < stamps[2] <= signing_timestamp() + 2, stamps
+    restarted = mavlink.MAVLink(None)  # a vehicle that has never heard this GCS: a new stream
+    restarted.signing.secret_key = KEY
+    restarted.signing.timestamp = signing_timestamp()
+    got = [m.get_type() for p in packets for m in restarted.parse_buffer(p) or []]
+    assert got == ["HEARTBEAT"] * 3
+    # Ahead of the wall clock (raised by a genuine peer's timestamps) it keeps counting up.
+    codec.mav.signing.timestamp = signing_timestamp() + TEN_MINUTES
+    ahead = signed_timestamp(codec.encode(heartbeat()))
+    assert ahead > signing_timestamp() + TEN_MINUTES - 100 * 100_000
+
+
+def test_rejection_log_logs_the_first_at_once_then_one_summary_per_period() -> None:
+    now = 100.0
+    rejections = RejectionLog(5.0, clock=lambda: now)
+    vehicle, other = ("127.0.0.1", 14580), ("127.0.0.1", 14581)
+    assert rejections.note(vehicle, [BAD_SIGNATURE]) == ([BAD_SIGNATURE], None)
+    for i in range(1, 50):  # 4.9 s of a flood: counted, nothing to log
+        now = 100.0 + i * 0.1
+        assert rejections.note(vehicle, [BAD_SIGNATURE]) == ([], None)
+    # Another peer, and another reason from the same peer: each first one at once.
+    assert rejections.note(other, [BAD_SIGNATURE]) == ([BAD_SIGNATURE], None)
+    assert rejections.note(vehicle, [UNKNOWN_MESSAGE, BAD_SIGNATURE]) == ([UNKNOWN_MESSAGE], None)
+    now = 105.0
+    new, summary = rejections.note(vehicle, [BAD_SIGNATURE, UNKNOWN_MESSAGE])
+    assert new == [] and summary is not None
+    assert summary.count == 52 and summary.reasons == {BAD_SIGNATURE: 51, UNKNOWN_MESSAGE: 1}
+    assert str(summary) == (
+        "52 more rejected in the last 5 s (Invalid signature x51, unknown message id x1)"
+    )
+    # At most one summary per period: the next is due 5 s after this one.
+    now = 109.9
+    assert rejections.note(vehicle, [BAD_SIGNATURE]) == ([], None)
+    now = 110.0
+    new, summary = rejections.note(vehicle, [BAD_SIGNATURE])
+    assert new == [] and summary is not None and str(summary).startswith("2 more rejected")
+    # Closing: what is still held comes out, once.
+    now = 111.5
+    rejections.note(vehicle, [BAD_SIGNATURE])
+    (flushed,) = rejections.flush()
+    assert flushed[0] == vehicle and str(flushed[1]).startswith("1 more rejected in the last 1.5 s")
+    assert rejections.flush() == []
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_a_wrong_key_flood_logs_once_then_summaries_and_counts_everything(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A vehicle signing with another key than the GCS's: thousands of datagrams a minute, one
+    warning line for the first and one summary every 5 s (injected clock), every one counted.
+    Each batch ends with a genuine packet from the same socket, so awaiting it means the batch
+    was read (loopback UDP from one socket to one socket keeps its order)."""
+    port = free_port()
+    inbox = Inbox()
+    now = 0.0
+    gcs = await Link(parse_url(f"udpin://127.0.0.1:{port}"), inbox, signing_key=KEY).open()
+    gcs.rejections = RejectionLog(clock=lambda: now)
+    genuine = PeerCodec(1, 1, KEY)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    peer = f"127.0.0.1:{sock.getsockname()[1]}"
+    url = f"udpin://127.0.0.1:{port}"
+
+    async def batch(wrong: int, received: int) -> list[str]:
+        for _ in range(wrong):
+            sock.sendto(raw_packet(heartbeat(), key=WRONG), ("127.0.0.1", port))
+        sock.sendto(genuine.encode(heartbeat()), ("127.0.0.1", port))
+        await inbox.wait_for(received)
+        return [r.getMessage() for r in caplog.records if r.name == "gcs.link"]
+
+    try:
+        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+            (first,) = await batch(50, 1)
+            assert first.startswith(f"{url}: rejected by signing from {peer} (")
+            assert (
+                f": {BAD_SIGNATURE}; further rejections from it are summarised every 5 s" in first
+            )
+            now = 5.0
+            warnings = await batch(1, 2)
+            assert warnings[1:] == [
+                f"{url}: {peer}: 50 more rejected in the last 5 s (Invalid signature x50)"
+            ]
+            assert len(await batch(2, 3)) == 2  # within the period: held
+            gcs.close()
+        warnings = [r.getMessage() for r in caplog.records if r.name == "gcs.link"]
+        assert warnings[2:] == [
+            f"{url}: {peer}: 2 more rejected in the last 0 s (Invalid signature x2)"
+        ]
+        assert gcs.malformed == 53 and gcs.received == 3
+    finally:
+        sock.close()
+        gcs.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_a_gcs_without_a_key_hints_once_per_peer_that_signs(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """pymavlink without a key takes signed packets unchecked, so the link hears a signing
+    vehicle, which then ignores the unsigned commands: one hint per peer says why."""
+    port = free_port()
+    inbox = Inbox()
+    gcs = await Link(parse_url(f"udpin://127.0.0.1:{port}"), inbox).open()
+    signing, plain = PeerCodec(1, 1, KEY), PeerCodec(2, 1)
+    signer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    unsigned = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    signer.bind(("127.0.0.1", 0))
+    unsigned.bind(("127.0.0.1", 0))
+    try:
+        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+            for _ in range(3):
+                signer.sendto(signing.encode(heartbeat()), ("127.0.0.1", port))
+                unsigned.sendto(plain.encode(heartbeat()), ("127.0.0.1", port))
+            await inbox.wait_for(6)
+        assert sorted(m.get_srcSystem() for m, _ in inbox.messages) == [1, 1, 1, 2, 2, 2]
+        assert [r.getMessage() for r in caplog.records if r.name == "gcs.link"] == [
+            f"udpin://127.0.0.1:{port}: 127.0.0.1:{signer.getsockname()[1]} signs its packets "
+            "(MAVLink 2 signing); if commands go unanswered, pass --signing-key"
+        ]
+        assert gcs.malformed == 0
+    finally:
+        signer.close()
+        unsigned.close()
+        gcs.close()
