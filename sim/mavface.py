@@ -71,7 +71,6 @@ class MavFace:
         self.unix_boot_s = unix_boot_s
         self._packets: list[bytes] = []  # encoded since the last flush, one per datagram
         self._codec = PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1)
-        self.signed = False  # True once sign_with gave this vehicle a key
         self._builders: dict[int, Callable[[float], mav.MAVLink_message]] = {
             mav.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mav.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
@@ -120,7 +119,6 @@ class MavFace:
     def sign_with(self, key: bytes) -> None:
         """Sign every packet from now on with the 32-byte MAVLink 2 secret ``key``."""
         self._codec = PeerCodec(self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, key)
-        self.signed = True
 
     def _send(self, msg: mav.MAVLink_message) -> None:
         # A signed codec keeps its signing timestamp on the wall clock (PeerCodec.encode), or a
