@@ -47,6 +47,7 @@ def _start(n: int, speed: str, duration: float) -> subprocess.Popen[str]:
         "-m",
         "sim",
         "serve",
+        "--exit-with-parent",
         "--vehicles",
         str(n),
         "--speed",

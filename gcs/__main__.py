@@ -168,7 +168,8 @@ async def _demo(
     assert options.log_dir is not None
     options.log_dir.mkdir(parents=True, exist_ok=True)
     sim_log = (options.log_dir / "sim.log").open("wb")
-    cmd = [sys.executable, "-m", "sim", "serve", "--mission", str(mission_path)]
+    cmd = [sys.executable, "-m", "sim", "serve", "--exit-with-parent"]
+    cmd += ["--mission", str(mission_path)]
     cmd += ["--speed", f"{speed:g}", *sim_args]
     console.print(f"starting the emulator: {' '.join(cmd[1:])}")
     # Its own session: a terminal Ctrl-C reaches the GCS only, which lands everyone first and

@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -161,6 +162,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--duration", type=float, default=None, metavar="S", help="stop after S emulator seconds"
     )
     p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop when the process that started this one exits (for launchers and tests: no "
+        "emulator left running after its ground station is gone)",
+    )
+    p.add_argument(
         "--signing-key",
         type=Path,
         default=None,
@@ -238,9 +245,15 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
     )
     dt = fleet.options.control_dt
     start = loop.time()
+    parent = os.getppid()
     try:
         while not stop.is_set():
             if args.duration is not None and fleet.t >= args.duration:
+                break
+            if args.exit_with_parent and os.getppid() != parent:
+                # Nobody may read stdout any more (a pipe to the dead parent): say it if it can be.
+                with contextlib.suppress(OSError):
+                    print("sim serve: the parent process is gone; stopping", flush=True)
                 break
             target = (loop.time() - start) * args.speed
             ticks = 0
@@ -260,12 +273,13 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
             control.close()
         s = links.stats
         rejected = f" rejected-by-signing {s['rejected']}" if signing_key is not None else ""
-        print(
-            f"sim serve: stopped at t={fleet.t:.2f} s after {wall:.2f} s wall; rx {s['rx']} "
-            f"tx {s['tx']} malformed {s['malformed']}{rejected} "
-            f"dropped-by-faults {fleet.faults.dropped}",
-            flush=True,
-        )
+        with contextlib.suppress(OSError):  # stdout may be a pipe nobody reads any more
+            print(
+                f"sim serve: stopped at t={fleet.t:.2f} s after {wall:.2f} s wall; rx {s['rx']} "
+                f"tx {s['tx']} malformed {s['malformed']}{rejected} "
+                f"dropped-by-faults {fleet.faults.dropped}",
+                flush=True,
+            )
     return 0
 
 

@@ -60,7 +60,8 @@ class Emulator:
         return [f"udpin://127.0.0.1:{self.gcs_base + i}" for i in range(self.n)]
 
     async def start(self) -> None:
-        cmd = [sys.executable, "-m", "sim", "serve", "--mission", str(self.path)]
+        cmd = [sys.executable, "-m", "sim", "serve", "--exit-with-parent"]
+        cmd += ["--mission", str(self.path)]
         cmd += ["--speed", str(self.speed), "--seed", "7"]
         if self.shared:
             cmd += ["--shared-port", str(self.vehicle_base)]

@@ -177,7 +177,7 @@ class Emulator:
     """``python -m sim serve`` as a child process (started with :meth:`start`)."""
 
     def __init__(self, *args: str) -> None:
-        self.args = [sys.executable, "-m", "sim", "serve", *args]
+        self.args = [sys.executable, "-m", "sim", "serve", "--exit-with-parent", *args]
         self.proc: asyncio.subprocess.Process | None = None
         self.banner = ""
 

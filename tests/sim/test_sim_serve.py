@@ -309,6 +309,57 @@ async def test_sigint_stops_cleanly() -> None:
     assert "stopped at" in out
 
 
+def _running(pid: int) -> bool:
+    """The process exists and is not a zombie waiting for a reaper."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(90)
+async def test_exit_with_parent_stops_when_its_launcher_dies(tmp_path) -> None:
+    """A launcher (a stand-in for a ground station or a test run) starts the emulator and is
+    killed: the emulator stops by itself instead of running on."""
+    base = free_udp_ports(2)
+    log = tmp_path / "sim.log"
+    serve = [sys.executable, "-m", "sim", "serve", "--exit-with-parent", "--vehicles", "1"]
+    serve += ["--local-port", str(base), "--remote-port", str(base + 1)]
+    serve += ["--remote-port-max", str(base + 1)]
+    launcher = (
+        "import subprocess, sys\n"
+        f"p = subprocess.Popen({serve!r}, stdout=open({str(log)!r}, 'w'))\n"
+        "print(p.pid, flush=True)\n"
+        "sys.stdin.read()\n"
+    )
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-c",
+        launcher,
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+        cwd=ROOT,
+    )
+    assert proc.stdout is not None
+    pid = int(await asyncio.wait_for(proc.stdout.readline(), 30))
+    try:
+        async with asyncio.timeout(60):
+            while "sim serve:" not in log.read_text():
+                await asyncio.sleep(0.05)
+        proc.kill()
+        await proc.wait()
+        async with asyncio.timeout(10):
+            while _running(pid):
+                await asyncio.sleep(0.05)
+    finally:
+        if _running(pid):
+            os.kill(pid, signal.SIGKILL)
+    text = log.read_text()
+    assert "the parent process is gone; stopping" in text and "stopped at" in text, text
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(90)
 async def test_mavproxy_shows_mode_and_arming(tmp_path) -> None:
