@@ -39,11 +39,13 @@ from pymavlink.dialects.v20 import common as mavlink
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from gcs.codec import PeerCodec  # noqa: E402
 from gcs.fleet import Fleet  # noqa: E402
 from gcs.formation import Formation  # noqa: E402
-from gcs.link import Link, PeerCodec, parse_url  # noqa: E402
+from gcs.link import Link  # noqa: E402
 from gcs.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
+from gcs.urls import parse_url  # noqa: E402
 
 RATE_HZ = 50.0
 

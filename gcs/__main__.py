@@ -11,23 +11,27 @@ import asyncio
 import contextlib
 import datetime as dt
 import json
+import re
 import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from rich.console import Console
 
 from gcs import __version__
 from gcs.bundled import missions_dir
-from gcs.link import LinkError, load_signing_key, parse_url
+from gcs.codec import load_signing_key
 from gcs.mission import Mission, MissionError, load_mission
 from gcs.report import report_table
 from gcs.setpoints import COMMAND_KINDS
 from gcs.station import Options, Station
+from gcs.urls import LinkError, parse_url
 
 DEFAULT_DEMO_MISSION = missions_dir() / "cube.toml"
+EMULATOR_START_S = 600.0  # a cold numba cache on a slow machine; a warm start takes ~2 s
+READY = re.compile(rb"sim serve: \d+ vehicles")  # the emulator's banner once it serves
 LAWS = ("paper", "literal", "improved")
 
 
@@ -156,6 +160,22 @@ async def _fly(mission: Mission, options: Options, console: Console) -> dict[str
     return await station.run(options.log_dir / "report.json")
 
 
+class _EmulatorOutput:
+    """Copies the emulator's output to its log file and notes when it says it serves."""
+
+    def __init__(self, stream: asyncio.StreamReader, log: BinaryIO) -> None:
+        self.stream = stream
+        self.log = log
+        self.ready = asyncio.Event()
+
+    async def copy(self) -> None:
+        while line := await self.stream.readline():
+            self.log.write(line)
+            self.log.flush()
+            if READY.match(line):
+                self.ready.set()
+
+
 async def _demo(
     mission: Mission,
     mission_path: Path,
@@ -177,11 +197,26 @@ async def _demo(
     proc = await asyncio.create_subprocess_exec(
         *cmd,
         stdin=asyncio.subprocess.DEVNULL,
-        stdout=sim_log,
+        stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.STDOUT,
         start_new_session=True,
     )
+    assert proc.stdout is not None
+    output = _EmulatorOutput(proc.stdout, sim_log)
+    copy = asyncio.ensure_future(output.copy())
     try:
+        # The emulator compiles its kernels before it serves (tens of seconds on a first run):
+        # fly only once it says it is up, or the GCS's heartbeat timeout runs out meanwhile.
+        ready = asyncio.ensure_future(output.ready.wait())
+        await asyncio.wait({ready, copy}, timeout=EMULATOR_START_S, return_when="FIRST_COMPLETED")
+        ready.cancel()
+        if not output.ready.is_set():
+            see = f"(see {options.log_dir / 'sim.log'})"
+            if copy.done():
+                raise UsageError(
+                    f"the emulator exited with code {await proc.wait()} before serving {see}"
+                )
+            raise UsageError(f"the emulator did not come up within {EMULATOR_START_S:g} s {see}")
         fly = asyncio.ensure_future(_fly(mission, options, console))
         exited = asyncio.ensure_future(proc.wait())
         done, _ = await asyncio.wait({fly, exited}, return_when=asyncio.FIRST_COMPLETED)
@@ -202,6 +237,8 @@ async def _demo(
             except TimeoutError:
                 proc.kill()
                 await proc.wait()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(copy, 5.0)
         sim_log.close()
 
 

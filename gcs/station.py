@@ -31,11 +31,13 @@ from rich.live import Live
 
 from gcs import px4
 from gcs.clock import VehicleClock, WallClock
+from gcs.codec import Addr, Message, Tlog
 from gcs.fleet import Fleet
-from gcs.link import Addr, Link, Message, Tlog, parse_url
+from gcs.link import Link
 from gcs.mission import Mission
 from gcs.report import Recorder, status_table
 from gcs.sequence import Config, Sequence
+from gcs.urls import parse_url
 from gcs.vehicle import Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0

@@ -34,7 +34,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import frames, px4
-from gcs.link import GCS_SYSTEM_ID
+from gcs.codec import GCS_SYSTEM_ID
 
 Message = mavlink.MAVLink_message
 Level = Literal["info", "warning", "error"]

@@ -18,7 +18,7 @@ it carries a valid signature with that key, or is one of the messages PX4 takes 
 (:data:`UNSIGNED_ACCEPTED`); anything else is dropped and counted (``stats["rejected"]``). Only a
 correctly signed datagram moves a vehicle's reply address, so an unsigned injector cannot divert
 the telemetry either. Packets are decoded with the ground station's codec
-(:class:`gcs.link.PeerCodec`), one per socket, which also does the signing checks: signature
+(:class:`gcs.codec.PeerCodec`), one per socket, which also does the signing checks: signature
 compared before timestamp (a forged future timestamp cannot lock the GCS out), unknown message
 ids refused while a key is set, :data:`UNSIGNED_ACCEPTED` as its ``accept_unsigned``.
 """
@@ -35,7 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
-from gcs.link import PeerCodec, signing_rejection
+from gcs.codec import PeerCodec, signing_rejection
 
 Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)

@@ -14,7 +14,7 @@ It mirrors what PX4 SITL 1.17 does on its API link (FACTS.md, docs/px4-conforman
   answers to timesync requests.
 
 Time ``t`` is the vehicle's time since boot in seconds, passed in by the caller. Packets are
-encoded with the ground station's codec (:class:`gcs.link.PeerCodec`); after
+encoded with the ground station's codec (:class:`gcs.codec.PeerCodec`); after
 :meth:`MavFace.sign_with` every one is signed, timestamps on the wall clock, as PX4 does once a
 key is on its SD card.
 """
@@ -32,7 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
-from gcs.link import PeerCodec
+from gcs.codec import PeerCodec
 from gcs.px4 import AckResult
 from sim.autopilot import FORCE_DISARM_MAGIC, Autopilot, Demand, DemandKind, Text
 from sim.params import Params

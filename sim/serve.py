@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs import px4
-from gcs.link import load_signing_key
+from gcs.codec import load_signing_key
 from gcs.mission import Mission, MissionError, load_mission
 from sim.dynamics import Airframe, airframe
 from sim.fleet import Fleet, FleetOptions

@@ -88,3 +88,15 @@ def test_status_and_report_tables_render() -> None:
     console.print(report_table(json.loads(json.dumps(report))))
     text = console.file.getvalue()
     assert "connect" in text and "AUTO" not in text and "tetrahedron (acceleration, 50 Hz)" in text
+
+
+def test_demo_whose_emulator_does_not_come_up_says_so_and_where_to_look(tmp_path: Path) -> None:
+    """The demo flies only once the emulator's banner is out; an emulator that exits first (here
+    on a bad option) gives one line naming its log, which holds the emulator's own message."""
+    out = gcs("demo", TETRA, "--sim-arg=--speed=-1", "--no-status", "--log", str(tmp_path))
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr
+    assert f"the emulator exited with code 2 before serving (see {tmp_path / 'sim.log'})" in (
+        out.stderr
+    )
+    assert "--speed" in (tmp_path / "sim.log").read_text()

@@ -15,20 +15,18 @@ from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
 
 from gcs import px4
-from gcs.link import (
+from gcs.codec import (
     BAD_SIGNATURE,
     UNKNOWN_MESSAGE,
-    Endpoint,
-    Link,
-    LinkError,
     PeerCodec,
     RejectionLog,
     Tlog,
     load_signing_key,
-    parse_url,
     signing_rejection,
     signing_timestamp,
 )
+from gcs.link import Link
+from gcs.urls import Endpoint, LinkError, parse_url
 from gcs.vehicle import Vehicle
 
 KEY = bytes(range(32))

@@ -32,7 +32,7 @@ from e2e_harness import (
 from pymavlink.dialects.v20 import common as mav
 
 from gcs import px4
-from gcs.link import load_signing_key
+from gcs.codec import load_signing_key
 from gcs.station import Station
 
 pytestmark = pytest.mark.slow

@@ -25,7 +25,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_link import KEY, Inbox, heartbeat, raw_packet
 from udp_ports import free_tcp_port
 
-from gcs.link import Link, LinkError, Tlog, parse_url
+from gcs.codec import Tlog
+from gcs.link import Link
+from gcs.urls import LinkError, parse_url
 
 
 def command_long() -> mavlink.MAVLink_message:
