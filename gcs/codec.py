@@ -6,8 +6,9 @@ With a signing key every outgoing packet is signed, its timestamp never behind t
 incoming packets that are unsigned, badly signed, replayed or of a message id pymavlink cannot
 check are dropped (pymavlink's MAVLink 2 signing, with the signature compared before the
 timestamp as PX4's MAVLink C library does: see :class:`PeerCodec`). The emulator adds PX4's short
-list of messages taken unsigned. Signing rejections are logged through :class:`RejectionLog`: the
-first of each reason per peer, then a summary every :data:`REJECTION_SUMMARY_S` (a wrong key
+list of messages taken unsigned. Rejections (signing, malformed data) are logged through
+:class:`RejectionLog`: the
+first of each kind per peer, then a summary every :data:`REJECTION_SUMMARY_S` (a wrong key
 rejects every packet). :class:`Tlog` writes pymavlink's tlog format (8-byte big-endian
 microseconds since the epoch, then the raw packet), which ``mavlogdump.py`` and QGroundControl
 read.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import re
 import struct
 import time
 from collections import Counter
@@ -40,7 +42,7 @@ GCS_COMPONENT_ID = 190
 # MAVLink 2 signing timestamps count 10 us units since 2015-01-01 00:00 UTC.
 _SIGNING_EPOCH_S = 1420070400
 
-# Signing rejections from one peer: the first of each reason is logged at once, the rest as one
+# Rejections from one peer: the first of each kind is logged at once, the rest as one
 # summary line per peer this often (a GCS with the wrong key would otherwise log every packet).
 REJECTION_SUMMARY_S = 5.0
 
@@ -63,6 +65,12 @@ def signing_rejection(reason: str) -> str | None:
     if reason == BAD_SIGNATURE:
         return BAD_SIGNATURE
     return UNKNOWN_MESSAGE if reason.startswith(UNKNOWN_MESSAGE) else None
+
+
+def rejection_kind(reason: str) -> str:
+    """What a :meth:`PeerCodec.decode` reason is an instance of, for the log: its signing
+    rejection, or the reason with its numbers blanked ("invalid MAVLink CRC in msgID #")."""
+    return signing_rejection(reason) or re.sub(r"0x[0-9a-fA-F]+|\d+", "#", reason)
 
 
 def carries_signature(msg: Message) -> bool:
@@ -264,10 +272,11 @@ class _PeerRejections:
 
 
 class RejectionLog:
-    """Which signing rejections a link logs (sans-I/O): the first of each reason from each peer
-    at once, every further one folded into at most one summary per peer each ``period_s``, due
-    at the first rejection that arrives after the period (there is no timer); :meth:`flush`
-    hands over what is still held. ``clock`` is monotonic seconds (injected by tests)."""
+    """Which rejections a link logs (sans-I/O): the first of each kind (:func:`rejection_kind`)
+    from each peer at once, every further one folded into at most one summary per peer each
+    ``period_s``, due at the first rejection that arrives after the period (there is no timer);
+    :meth:`flush` hands over what is still held. ``clock`` is monotonic seconds (injected by
+    tests)."""
 
     def __init__(
         self, period_s: float = REJECTION_SUMMARY_S, clock: Callable[[], float] = time.monotonic
@@ -278,7 +287,7 @@ class RejectionLog:
 
     def note(self, peer: Addr, reasons: list[str]) -> tuple[list[str], RejectionSummary | None]:
         """Count the rejections of one datagram or read from ``peer`` (reasons as
-        :func:`signing_rejection` names them): (the reasons to log in full now, first from this
+        :func:`rejection_kind` names them): (the reasons to log in full now, first from this
         peer; the summary due now, or None)."""
         now = self.clock()
         state = self._peers.get(peer)

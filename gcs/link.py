@@ -6,8 +6,9 @@ Datagram links keep one :class:`gcs.codec.PeerCodec` per remote address (PX4 SIT
 MAVLink 2 packet per datagram, FACTS.md), so every peer's parse state, sequence number and
 signing state stay apart. A stream (TCP connection, serial port) is one peer with one codec whose
 parse buffer carries a packet split across reads over to the next read. Bytes that do not parse
-are counted and dropped with a warning naming the peer; they are never fatal. Every packet that
-parsed, both directions, goes to the optional tlog tap.
+are counted and dropped with a warning naming the peer (the first of each kind, then a summary
+every few seconds); they are never fatal. Every packet that parsed, both directions, goes to the
+optional tlog tap.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from gcs.codec import (
     RejectionLog,
     Tlog,
     carries_signature,
+    rejection_kind,
     signing_rejection,
 )
 from gcs.urls import Endpoint
@@ -123,32 +125,27 @@ class Link:
             self.on_message(self, msg, addr)
 
     def _log_errors(self, errors: list[str], addr: Addr, size: int) -> None:
-        """Malformed data: one warning per datagram or read (rare, and each one tells something).
-        Signing rejections: through :attr:`rejections`, since a wrong key rejects every packet."""
-        url = self.endpoint.url
-        malformed = [e for e in errors if signing_rejection(e) is None]
-        if malformed:
+        """Every rejected chunk is counted; the log gets the first of each kind from each peer at
+        once and the rest as one summary per peer every period, through :attr:`rejections`
+        (a wrong key, or a serial port at the wrong baud rate, rejects everything)."""
+        kinds = [rejection_kind(e) for e in errors]
+        new, summary = self.rejections.note(addr, kinds)
+        url, period = self.endpoint.url, self.rejections.period_s
+        for kind in new:
+            full = next(e for e, k in zip(errors, kinds, strict=True) if k == kind)
+            if signing_rejection(full) is not None:
+                what, rest = "rejected by signing", "further rejections from it are"
+            else:
+                what, rest = "dropped malformed data", "more of the same from it are"
             log.warning(
-                "%s: dropped malformed data from %s:%d (%d bytes read): %s",
+                "%s: %s from %s:%d (%d bytes read): %s; %s summarised every %g s",
                 url,
+                what,
                 *addr,
                 size,
-                "; ".join(malformed),
-            )
-        rejected = [kind for e in errors if (kind := signing_rejection(e)) is not None]
-        if not rejected:
-            return
-        new, summary = self.rejections.note(addr, rejected)
-        if new:
-            full = [next(e for e in errors if signing_rejection(e) == kind) for kind in new]
-            log.warning(
-                "%s: rejected by signing from %s:%d (%d bytes read): %s; further rejections "
-                "from it are summarised every %g s",
-                url,
-                *addr,
-                size,
-                "; ".join(full),
-                self.rejections.period_s,
+                full,
+                rest,
+                period,
             )
         if summary is not None:
             log.warning("%s: %s:%d: %s", url, *addr, summary)

@@ -187,8 +187,10 @@ async def test_tcpout_both_ways_split_packets_garbage_and_tlog(
     cmd = px4.decoder.of_type("COMMAND_LONG")[0]
     assert cmd.command == 400 and (cmd.get_srcSystem(), cmd.get_srcComponent()) == (255, 190)
     assert link.sent == 1 and px4.decoder.bad == 0
+    # Logged: the first of each kind (a bad prefix, a bad CRC); the second bad prefix waits for
+    # the peer's next summary.
     warnings = warnings_of(caplog)
-    assert len(warnings) == 3 and all(f"127.0.0.1:{port}" in w for w in warnings), warnings
+    assert len(warnings) == 2 and all(f"127.0.0.1:{port}" in w for w in warnings), warnings
     assert any("CRC" in w for w in warnings)
     # The tlog holds whole packets, however the stream cut them: what mavlogdump reads.
     tlog.close()
