@@ -16,7 +16,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Literal
 
 from rich.console import Console
 
@@ -31,6 +31,7 @@ from gcs.urls import LinkError, parse_url
 
 DEFAULT_DEMO_MISSION = missions_dir() / "cube.toml"
 EMULATOR_START_S = 600.0  # a cold numba cache on a slow machine; a warm start takes ~2 s
+DEMO_STUDY_LOOP: Literal["px4"] = "px4"  # the emulator's attitude loop (sim.inner.px4_loop)
 READY = re.compile(rb"sim serve: \d+ vehicles")  # the emulator's banner once it serves
 LAWS = ("paper", "literal", "improved")
 
@@ -248,12 +249,12 @@ def _beside_the_study(report: dict[str, Any], mission: Mission, console: Console
     loop"), added to the report beside the flight's."""
     from sim import study
 
-    console.print("the offline study of the same mission (attitude loop px4) ...")
-    run = study.run(mission, attitude_loop="px4")
+    console.print(f"the offline study of the same mission (attitude loop {DEMO_STUDY_LOOP}) ...")
+    run = study.run(mission, attitude_loop=DEMO_STUDY_LOOP)
     for vehicle, uav in zip(report["vehicles"], run.summary()["uavs"], strict=True):
         vehicle["study_pos_rmse_m"] = uav["pos_rmse_m"]
     report["study"] = {
-        "attitude_loop": "px4",
+        "attitude_loop": DEMO_STUDY_LOOP,
         "law": mission.control.law,
         "adjacency": mission.graph.adjacency,
     }

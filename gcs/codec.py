@@ -215,7 +215,13 @@ class PeerCodec:
         rejection's reason is one :func:`signing_rejection` names."""
         messages: list[Message] = []
         errors: list[str] = []
-        for msg in self.mav.parse_buffer(data) or []:
+        try:
+            parsed = self.mav.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises MAVError and assorted struct errors
+            # Forget the half-parsed packet; the signing streams (replay protection) stay.
+            self.reset()
+            return [], [f"undecodable packet ({type(exc).__name__}: {exc})"]
+        for msg in parsed:
             if isinstance(msg, mavlink.MAVLink_bad_data):
                 errors.append(str(msg.reason))
             elif isinstance(msg, mavlink.MAVLink_unknown) and self.signing:

@@ -61,13 +61,7 @@ def decode(codec: PeerCodec, data: bytes) -> tuple[list[Any], str | None]:
     """(the messages of one datagram, None) or ([], why it was dropped: ``"malformed"`` or
     ``"rejected"`` by signing). Each datagram is parsed on its own (PX4: one packet per datagram),
     so a truncated one cannot corrupt the next; one bad packet drops the whole datagram."""
-    try:
-        msgs, errors = codec.decode(data)
-    except Exception:  # pymavlink raises MAVError and assorted struct errors on bad input
-        # Forget the half-parsed packet, as PeerCodec does with a truncated datagram; the
-        # signing streams (replay protection) stay.
-        codec.reset()
-        return [], "malformed"
+    msgs, errors = codec.decode(data)
     if errors:
         rejected = all(signing_rejection(e) is not None for e in errors)
         return [], "rejected" if rejected else "malformed"

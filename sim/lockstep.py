@@ -72,10 +72,11 @@ def advance(
         v = np.ascontiguousarray(x[3:6])
         eta = np.ascontiguousarray(x[6:9])
         if k % law_every == 0:
-            _, u1, eta_d, _, _, _ = formation_step(setup, t, p, v, eta, active)
+            _, u1, eta_d, pd, _, _ = formation_step(setup, t, p, v, eta, active)
             held[0] = u1
             held[1:4] = eta_d
-        pd, _, _ = desired_states(setup, t)
+        else:
+            pd, _, _ = desired_states(setup, t)
         eta_d = np.ascontiguousarray(held[1:4])
         if k == 0:
             ref[0] = eta_d  # at rest on the first command: no derivative kick

@@ -210,6 +210,22 @@ class Emulator:
             *extra,
         )
 
+    @classmethod
+    def shared(cls, port: int, gcs_port: int, speed: float, *extra: str, vehicles: int) -> Emulator:
+        """``vehicles`` behind one socket on ``port``, talking to a ground station on
+        ``gcs_port`` (as behind a MAVLink router)."""
+        return cls(
+            "--vehicles",
+            str(vehicles),
+            "--speed",
+            str(speed),
+            "--shared-port",
+            str(port),
+            "--shared-remote",
+            f"127.0.0.1:{gcs_port}",
+            *extra,
+        )
+
     def _err(self) -> str:
         self._stderr.seek(0)
         return self._stderr.read().decode(errors="replace")

@@ -107,16 +107,7 @@ async def test_remote_port_is_capped_like_px4() -> None:
 async def test_shared_endpoint_tells_vehicles_apart_by_sysid() -> None:
     base = free_udp_ports(2)
     gcs = await open_gcs(base, base + 1)
-    emu = Emulator(
-        "--vehicles",
-        "3",
-        "--speed",
-        str(SPEED),
-        "--shared-port",
-        str(base + 1),
-        "--shared-remote",
-        f"127.0.0.1:{base}",
-    )
+    emu = Emulator.shared(base + 1, base, SPEED, vehicles=3)
     await emu.start()
     try:
         await gcs.until(

@@ -174,18 +174,7 @@ async def test_a_forger_cannot_lock_out_the_key_and_setup_signing_is_ignored(
     forger = await open_gcs(base + 2, base + 1)
     forged = PeerCodec(255, 190, WRONG)  # the GCS's ids, another key, ten minutes ahead
     forged.mav.signing.timestamp = signing_timestamp() + 600 * 100_000
-    emu = Emulator(
-        "--vehicles",
-        "2",
-        "--speed",
-        str(SPEED),
-        "--shared-port",
-        str(base + 1),
-        "--shared-remote",
-        f"127.0.0.1:{base}",
-        "--signing-key",
-        str(key_file),
-    )
+    emu = Emulator.shared(base + 1, base, SPEED, "--signing-key", str(key_file), vehicles=2)
     await emu.start()
     try:
         await gcs.until(
