@@ -1,7 +1,7 @@
-"""One formation tick: target -> desired positions -> range-gated graph -> position law.
+"""One formation tick: target -> desired positions -> observers -> range-gated graph -> law.
 
-The same compiled function serves the offline study (sim.lockstep, every 1 ms step) and the ground
-station (gcs.station, every control tick), so the law flown is the law studied.
+The same compiled function serves the offline study (sim.lockstep, every law sample) and the
+ground station (gcs.station, every control tick), so the law flown is the law studied.
 """
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gcs import law, topology, trajectory
+from gcs import law, observer, topology, trajectory
 from gcs.jit import jit
 from gcs.mission import Mission
+from gcs.observer import ObserverGains, ObserverState
 
 EQ22_INPUTS = {
     "position_law": law.POSITION_LAW,
@@ -32,6 +33,7 @@ class Setup(NamedTuple):
     target_kind: int
     target_params: np.ndarray
     law: law.LawParams
+    observer: ObserverGains
 
 
 class Commands(NamedTuple):
@@ -71,6 +73,21 @@ def law_params(mission: Mission) -> law.LawParams:
         tilt_max=np.radians(lim.max_tilt_deg),
         thrust_min=lim.min_thrust_to_weight * weight,
         thrust_max=lim.max_thrust_to_weight * weight,
+        position_gain=c.improved.position_bandwidth_radps,
+        normalise=c.improved.normalise_coupling,
+    )
+
+
+def observer_gains(mission: Mission) -> ObserverGains:
+    """The improved law's observers (:mod:`gcs.observer`); none for the paper's laws."""
+    im = mission.control.improved
+    if mission.control.law != "improved":
+        return ObserverGains(0.0, 0.0, 0.0, np.inf)
+    return ObserverGains(
+        im.velocity_blend_radps,
+        im.disturbance_bandwidth_radps,
+        im.response_lag_s,
+        im.disturbance_max_mps2,
     )
 
 
@@ -86,6 +103,7 @@ def setup_from_mission(mission: Mission) -> Setup:
         target_kind=trajectory.KINDS[mission.target.type],
         target_params=mission.target.pack(),
         law=law_params(mission),
+        observer=observer_gains(mission),
     )
 
 
@@ -102,35 +120,67 @@ def desired_states(setup: Setup, t: float) -> tuple[np.ndarray, np.ndarray, np.n
 
 @jit
 def formation_step(
-    setup: Setup, t: float, p: np.ndarray, v: np.ndarray, eta: np.ndarray, active: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(accel, thrust, attitude, pd, vd, adjacency) for all vehicles at formation time ``t``."""
+    setup: Setup,
+    t: float,
+    p: np.ndarray,
+    v: np.ndarray,
+    eta: np.ndarray,
+    active: np.ndarray,
+    obs: ObserverState,
+    a_sent: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, ObserverState]:
+    """(accel, thrust, attitude, pd, vd, adjacency, observer state) for all vehicles at
+    formation time ``t``, from the reported states, the observers' state ``obs`` and the
+    acceleration ``a_sent`` at the previous sample, ``dt`` seconds ago."""
     pd, vd, ad = desired_states(setup, t)
+    v_c, d_hat, obs = observer.observe(obs, p, v, a_sent, active, dt, setup.observer)
     a = topology.adjacency(p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active)
-    acc, u1, eta_d = law.position_law(p, v, eta, pd, vd, ad, a, setup.law)
-    return acc, u1, eta_d, pd, vd, a
+    acc, u1, eta_d = law.position_law(p, v_c, eta, pd, vd, ad, a, setup.law, d_hat)
+    return acc, u1, eta_d, pd, vd, a, obs
 
 
 class Formation:
-    """The formation law of one mission, called once per control tick by the ground station."""
+    """The formation law of one mission, called once per control tick by the ground station;
+    it keeps the observers' state from one tick to the next."""
 
     def __init__(self, mission: Mission) -> None:
         self.mission = mission
         self.setup = setup_from_mission(mission)
         self.n = mission.n
+        self.observer = observer.new_state(self.n)
+        self._last_t: float | None = None
+        self._sent = np.zeros((3, self.n))
+
+    def reset(self) -> None:
+        """Forget the observers' state (after a warm-up call, before the formation starts)."""
+        self.observer = observer.new_state(self.n)
+        self._last_t = None
+        self._sent = np.zeros((3, self.n))
+
+    def sent(self, accel: np.ndarray) -> None:
+        """The accelerations really sent this tick (after the safety layer), (3, N); the
+        disturbance observer models the vehicles' answer to these, not to the law's wish."""
+        self._sent = np.where(np.isfinite(accel), accel, 0.0)
 
     def commands(
         self, t: float, p: np.ndarray, v: np.ndarray, eta: np.ndarray, active: np.ndarray
     ) -> Commands:
         """Commands for formation time ``t`` from states (3, N) in one shared ENU frame."""
-        acc, u1, eta_d, pd, vd, a = formation_step(
+        dt = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
+        self._last_t = float(t)
+        acc, u1, eta_d, pd, vd, a, self.observer = formation_step(
             self.setup,
             float(t),
             np.ascontiguousarray(p, dtype=float),
             np.ascontiguousarray(v, dtype=float),
             np.ascontiguousarray(eta, dtype=float),
             np.asarray(active, dtype=np.bool_),
+            self.observer,
+            self._sent,
+            dt,
         )
+        self._sent = acc
         sub = a[np.ix_(active, active)] if np.any(active) else a[:0, :0]
         tree = bool(sub.shape[0] > 0 and topology.has_spanning_tree(sub))
         return Commands(acc, u1, eta_d, pd, vd, a, tree)

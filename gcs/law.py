@@ -12,7 +12,10 @@ Two structures and four printed readings (docs/laws.md derives each, docs/paper.
              supports, and ``law = "literal"`` sets every flag to the text as printed.
 ``IMPROVED`` the paper's structure (same sliding variable, same graph coupling, Lyapunov reaching)
              with a sqrt-shaped surface that respects an acceleration budget, a proportional
-             reaching term, a boundary layer instead of sgn, and tilt / thrust limits.
+             reaching term, a boundary layer instead of sgn, and tilt / thrust limits; its
+             position part scaled to a position bandwidth and normalised by each vehicle's
+             coupling weight (so a loop delay of 0.2 s, PX4's, leaves it stable), and the
+             disturbance estimate of :mod:`gcs.observer` subtracted.
 """
 
 from __future__ import annotations
@@ -62,6 +65,8 @@ class LawParams(NamedTuple):
     tilt_max: float  # IMPROVED: maximum tilt (rad)
     thrust_min: float  # IMPROVED: thrust range (N)
     thrust_max: float
+    position_gain: float  # IMPROVED: lambda, bandwidth of the position part (rad/s)
+    normalise: bool  # IMPROVED: divide the position part by 1 + k1 + d_i (d_i: in-degree)
 
 
 @jit
@@ -196,12 +201,15 @@ def position_law(
     ad: np.ndarray,
     a: np.ndarray,
     params: LawParams,
+    d_hat: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Commanded acceleration (3, N), thrust U1 (N,) and desired angles (3, N) for all vehicles.
 
     ``p, v`` are positions and velocities, ``eta`` the Euler angles, ``pd, vd, ad`` the desired
-    positions, velocities and accelerations (target plus offsets), ``a`` the adjacency (N, N).
-    The per-vehicle loop is compiled: the whole step allocates only its outputs.
+    positions, velocities and accelerations (target plus offsets), ``a`` the adjacency (N, N),
+    ``d_hat`` (3, N) the disturbance estimate the improved law compensates (the paper law, as
+    printed, has none). The per-vehicle loop is compiled: the whole step allocates only its
+    outputs.
     """
     n = p.shape[1]
     rd = params.readings
@@ -212,18 +220,27 @@ def position_law(
     eta_d = np.empty((3, n))
     for i in range(n):
         phi, theta, psi = eta[0, i], eta[1, i], eta[2, i]
+        # IMPROVED: xi = lambda ((1 + k1) e + c) / w_i; with w_i = 1 + k1 + d_i, a formation
+        # (relative) error moves at the bandwidth lambda whatever the vehicle's in-degree.
+        degree = 0.0
+        if params.normalise:
+            for j in range(n):
+                degree += a[i, j]
         for k in range(3):
             e1 = p[k, i] - pd[k, i]  # Eq. 6
             e1_dot = v[k, i] - vd[k, i]  # Eq. 10: e_2 - k_1 e_1
             k1, k2 = params.k1[k], params.k2[k]
             if improved:
-                xi = (1.0 + k1) * e1 + c[k, i]  # the position part of e_hat (Eq. 12)
-                xi_dot = (1.0 + k1) * e1_dot + cd[k, i]
-                # xi ~ (1 + k1) e, so xi0 = budget / (1 + k1) brakes at the acceleration budget
-                f, fp = sqrt_surface(xi, params.accel_limit / (1.0 + k1))
+                scale = params.position_gain / (1.0 + k1 + degree if params.normalise else 1.0)
+                xi = scale * ((1.0 + k1) * e1 + c[k, i])  # the position part of e_hat (Eq. 12)
+                xi_dot = scale * ((1.0 + k1) * e1_dot + cd[k, i])
+                # xi ~ g e with g = scale (1 + k1): xi0 = budget / g brakes at the budget
+                f, fp = sqrt_surface(xi, params.accel_limit / (scale * (1.0 + k1)))
                 s = e1_dot + f
                 sat = min(max(s / max(params.boundary, 1e-9), -1.0), 1.0)
-                acc[k, i] = ad[k, i] - fp * xi_dot - params.reaching_gain * s - k2 * sat
+                acc[k, i] = (
+                    ad[k, i] - fp * xi_dot - params.reaching_gain * s - k2 * sat - d_hat[k, i]
+                )
             else:
                 e_hat = e1_dot + k1 * e1 + e1 + c[k, i]  # Eq. 12 with Eqs. 7, 9
                 sw = np.sign(e1_dot) if rd.eq18_sgn_of_e_dot and k < 2 else np.sign(e_hat)

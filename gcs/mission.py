@@ -34,8 +34,43 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
 
 
+class Estimator(_Strict):
+    """The vehicle's state estimate as the emulator reports it: truth plus a per-axis error
+    that wanders (a first-order Gauss-Markov bias, sigma and correlation time) plus white noise,
+    position and velocity errors independent (PX4's EKF2 velocity is not the derivative of its
+    position to within 0.2 m/s). Defaults: fitted to PX4 SITL's LOCAL_POSITION_NED against SIH's
+    ground truth (docs/px4-conformance.md, "Estimator"). Axes are north, east, down."""
+
+    position_sigma_m: Annotated[
+        list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
+    ] = Field([0.15, 0.15, 0.27], description="wandering position error, sigma per axis (m)")
+    position_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        4.0, description="correlation time of the position error (s)"
+    )
+    velocity_sigma_mps: Annotated[
+        list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
+    ] = Field([0.22, 0.22, 0.15], description="wandering velocity error, sigma per axis (m/s)")
+    velocity_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        3.5, description="correlation time of the velocity error (s)"
+    )
+    white_position_m: Annotated[float, Field(ge=0, le=100)] = Field(
+        0.002, description="white noise on each reported position (m)"
+    )
+    white_velocity_mps: Annotated[float, Field(ge=0, le=100)] = Field(
+        0.02, description="white noise on each reported velocity (m/s)"
+    )
+    attitude_sigma_rad: Annotated[
+        list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=3, max_length=3)
+    ] = Field([0.013, 0.013, 0.03], description="wandering roll, pitch, yaw error, sigma (rad)")
+    attitude_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
+        5.0, description="correlation time of the attitude error (s)"
+    )
+
+
 class VehicleModel(_Strict):
-    """The quadrotor of Eq. 4 (Table 1, J_r from Section 5)."""
+    """The quadrotor of Eq. 4 (Table 1, J_r from Section 5), and what the emulator adds to it to
+    fly like PX4 SITL's SIH quadrotor (drag, damping, thrust lag and ceiling, the estimate):
+    the offline study ignores those unless asked (``--conditions px4``)."""
 
     mass_kg: PositiveFloat = Field(0.5, description="m, vehicle mass (kg)")
     arm_length_m: PositiveFloat = Field(0.2, description="l, rotor arm length (m)")
@@ -46,14 +81,31 @@ class VehicleModel(_Strict):
     rotor_inertia_kgm2: Annotated[float, Field(ge=0)] = Field(
         3.357e-5, description="J_r, rotor moment of inertia (kg m^2)"
     )
+    drag_per_s: Annotated[float, Field(ge=0, le=100)] = Field(
+        1.0,
+        description="linear drag, deceleration per m/s of airspeed (1/s); SIH: "
+        "SIH_KDV / SIH_MASS = 1 N/(m/s) / 1 kg",
+    )
+    angular_drag_per_s: Annotated[float, Field(ge=0, le=1000)] = Field(
+        1.0, description="angular damping, deceleration per rad/s (1/s); SIH: SIH_KDW / SIH_IXX"
+    )
+    thrust_time_constant_s: Annotated[float, Field(ge=0, le=10)] = Field(
+        0.05, description="first-order lag of the collective thrust (s); SIH_T_TAU"
+    )
+    hover_thrust: Annotated[float, Field(gt=0.05, lt=1)] = Field(
+        0.49,
+        description="normalised thrust that holds the weight (1 is the ceiling); SIH: "
+        "SIH_MASS g / (4 SIH_T_MAX)",
+    )
+    estimator: Estimator = Field(default_factory=Estimator)
 
 
 class ImprovedGains(_Strict):
     """Extra gains of the ``improved`` law (docs/laws.md); the other laws ignore them."""
 
-    reaching_gain: PositiveFloat = Field(3.0, description="proportional reaching gain (1/s)")
+    reaching_gain: PositiveFloat = Field(2.0, description="proportional reaching gain (1/s)")
     boundary_layer_mps: PositiveFloat = Field(
-        0.3, description="boundary layer width of sat() replacing sgn() (m/s)"
+        0.5, description="boundary layer width of sat() replacing sgn() (m/s)"
     )
     accel_budget_mps2: PositiveFloat = Field(
         4.0, description="deceleration the sqrt-shaped sliding surface plans with (m/s^2)"
@@ -67,6 +119,33 @@ class ImprovedGains(_Strict):
     )
     reference_bandwidth_radps: PositiveFloat = Field(
         50.0, description="bandwidth of the desired-angle command filter (rad/s)"
+    )
+    position_bandwidth_radps: PositiveFloat = Field(
+        2.0,
+        description="lambda: the position part (1 + k1) e + sum a_ij (e_i - e_j) is scaled by "
+        "lambda / (1 + k1 + d_i), d_i the vehicle's in-degree, so a formation error closes at "
+        "lambda (rad/s); with normalise_coupling = false, by lambda alone (earlier versions: 1)",
+    )
+    normalise_coupling: bool = Field(
+        True, description="divide the position part by 1 + k1 + d_i (see position_bandwidth)"
+    )
+    velocity_blend_radps: Annotated[float, Field(ge=0, le=100)] = Field(
+        2.0,
+        description="k_b: below this frequency the law's velocity is the derivative of the "
+        "reported position, above it the reported velocity (0: the reported velocity)",
+    )
+    disturbance_bandwidth_radps: Annotated[float, Field(ge=0, le=100)] = Field(
+        1.0,
+        description="L: bandwidth of the disturbance observer (drag, wind, thrust error) "
+        "whose estimate the law subtracts (0: none)",
+    )
+    response_lag_s: Annotated[float, Field(ge=0, le=5)] = Field(
+        0.2,
+        description="tau: the vehicle's lag from commanded to achieved acceleration, "
+        "as the disturbance observer models it (PX4 SIH: 0.2 s)",
+    )
+    disturbance_max_mps2: PositiveFloat = Field(
+        4.0, description="bound on the disturbance estimate, per axis (m/s^2)"
     )
 
 

@@ -50,3 +50,9 @@ def origin_offsets(
 def to_shared(local_ned: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Positions (3, N) in the shared ENU frame from each vehicle's local NED (3, N)."""
     return frames.enu_ned(local_ned.T).T + offsets
+
+
+def to_local(shared_enu: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Positions (3, N) in each vehicle's local NED frame from the shared ENU frame (the
+    inverse of :func:`to_shared`)."""
+    return frames.enu_ned((shared_enu - offsets).T).T

@@ -133,6 +133,8 @@ SYS_STATUS_PREARM_CHECK = 0x10000000
 API_LOCAL_PORT_BASE = 14580
 API_REMOTE_PORT_BASE = 14540
 API_REMOTE_PORT_MAX = 14549
+# SIH's display link: ground truth (HIL_STATE_QUATERNION, 25 Hz) from 19450 + i to 19410 + i.
+TRUTH_REMOTE_PORT_BASE = 19410
 
 
 def api_local_port(instance: int) -> int:
@@ -186,6 +188,8 @@ CONTROL_STREAM_RATES_HZ: dict[str, float] = {
     "ATTITUDE": 50.0,
 }
 
+ONE_G = 9.80665  # PX4's CONSTANTS_ONE_G (m/s^2)
+
 # --- Parameters: the documented subset the emulator serves and the GCS reads.
 # name -> (MAV_PARAM_TYPE, PX4 default).
 MAV_PARAM_TYPE_INT32 = 6
@@ -227,6 +231,9 @@ PARAM_DEFAULTS: dict[str, tuple[int, float]] = {
     "MPC_LAND_CRWL": (MAV_PARAM_TYPE_REAL32, 0.3),
     "MPC_LAND_ALT3": (MAV_PARAM_TYPE_REAL32, 1.0),
     "MPC_SPOOLUP_TIME": (MAV_PARAM_TYPE_REAL32, 1.0),
+    # Multicopter attitude control (mc_att_control_params.c): P on the angle error (1/s).
+    "MC_ROLL_P": (MAV_PARAM_TYPE_REAL32, 6.5),
+    "MC_PITCH_P": (MAV_PARAM_TYPE_REAL32, 6.5),
 }
 
 
@@ -327,6 +334,7 @@ TYPEMASK_ACCELERATION = 448
 # Acceleration only with yaw (measured: 2111 flies), velocity only with yaw (MAVSDK: 2503).
 TYPEMASK_ACCEL_ONLY = TYPEMASK_POSITION | TYPEMASK_VELOCITY | TYPEMASK_YAW_RATE_IGNORE
 TYPEMASK_VELOCITY_ONLY = TYPEMASK_POSITION | TYPEMASK_ACCELERATION | TYPEMASK_YAW_RATE_IGNORE
+TYPEMASK_POSITION_VELOCITY = TYPEMASK_ACCELERATION | TYPEMASK_YAW_RATE_IGNORE  # 2496
 # SET_ATTITUDE_TARGET.type_mask: ignore body rates, use attitude and thrust.
 ATTITUDE_TARGET_IGNORE_RATES = 0b0000_0111
 

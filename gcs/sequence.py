@@ -7,8 +7,13 @@ STREAM    ground-idle setpoints (20 Hz) for at least ``stream_s`` (PX4 refuses t
 OFFBOARD  DO_SET_MODE(1, 6) to all, until every heartbeat says OFFBOARD
 ARM       ARM (400, p1 = 1), retried while PX4 answers TEMPORARILY_REJECTED, to the vehicles
           that fly to their initial positions (to all if every one starts on the ground)
-GOTO      a PD flight to the mission's initial positions (Tables 3-5); vehicles whose initial
-          height is ~0 stay on the ground, disarmed, on the setpoint stream
+GOTO      each airborne vehicle flies to its initial position (Tables 3-5) under PX4's own
+          position controller: position setpoints in its local frame, moving from where it
+          stood towards the goal at ``goto_speed_mps`` (PX4 would otherwise fly a step at
+          MPC_XY_VEL_MAX). It has arrived once it stays within ``goto_tolerance_m`` for
+          ``goto_dwell_s`` (an estimate wanders 0.2-0.3 m, FACTS.md: no all-at-once box);
+          vehicles whose initial height is ~0 stay on the ground, disarmed, on the setpoint
+          stream
 ARM       (again, only if some stayed on the ground) arm those now: PX4 disarms a vehicle
           armed on the ground for COM_DISARM_PRFLT without taking off; the others hold
 FORMATION the formation law at ``rate_hz`` for the mission's duration; the formation clock
@@ -30,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import px4, setpoints
+from gcs import frames, placement, px4, setpoints
 from gcs.fleet import Fleet, FleetState
 from gcs.formation import Commands, Formation
 from gcs.mission import Mission
@@ -56,10 +61,6 @@ class Phase(enum.Enum):
 AIRBORNE = (Phase.OFFBOARD, Phase.ARM, Phase.GOTO, Phase.FORMATION)
 # Initial heights below this stay on the ground during GOTO ("initial z ~ 0").
 GROUND_HEIGHT_M = 0.2
-# GOTO PD (critically damped, 1 s time constant), acceleration budget (m/s^2).
-GOTO_KP = 1.0
-GOTO_KD = 2.0
-GOTO_ACCEL_MAX = 3.0
 ARM_RETRY_S = 0.5
 # Setpoint rate on the ground before take-off (MAVSDK streams at 20 Hz).
 IDLE_RATE_HZ = 20.0
@@ -78,9 +79,11 @@ class Config:
     stream_s: float = 1.0
     mode_timeout_s: float = 5.0
     arm_timeout_s: float = 8.0
-    goto_timeout_s: float = 45.0
-    goto_tolerance_m: float = 0.3
-    goto_speed_tolerance_mps: float = 0.3
+    goto_timeout_s: float = 60.0
+    # PX4's hold on its own estimate wanders 0.25 m RMS (the captured hover): 2 sigma, held 1 s.
+    goto_tolerance_m: float = 0.5
+    goto_dwell_s: float = 1.0
+    goto_speed_mps: float = 2.0
     land_timeout_s: float = 120.0
     use_geodetic: bool = True
 
@@ -131,6 +134,10 @@ class Sequence:
     _stream_from: float | None = None
     _to_arm: set[int] = field(default_factory=set)
     _late: bool = False
+    _goto_from: np.ndarray | None = None  # (3, N) where each vehicle stood when GOTO began
+    _goto_since: float | None = None
+    _within_since: dict[int, float] = field(default_factory=dict)  # slot -> entered tolerance
+    _arrived: set[int] = field(default_factory=set)
 
     @classmethod
     def for_mission(cls, mission: Mission, fleet: Fleet, config: Config | None = None) -> Sequence:
@@ -155,6 +162,7 @@ class Sequence:
         active = np.ones(self.fleet.n, dtype=np.bool_)
         cmd = self.formation.commands(0.0, p, zero, zero, active)
         setpoints.make_safe(cmd.accel, p, zero, active, self.g, self.limits)
+        self.formation.reset()
 
     # ------------------------------------------------------------------ control
     def abort(self, now: float, reason: str = "interrupted") -> None:
@@ -388,12 +396,25 @@ class Sequence:
         return self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))
 
     def _goto_arrived(self, now: float, elapsed: float, state: FleetState) -> bool:
-        """True once every commanded airborne vehicle holds at its initial position."""
+        """True once every commanded airborne vehicle has arrived: within the tolerance of its
+        initial position for the dwell time. Arrival is per vehicle and kept (a vehicle that
+        wanders out again is not waited for twice) unless it strays beyond twice the
+        tolerance."""
         goal = self.fleet.initial_positions.T
         dist = np.linalg.norm(goal - state.p, axis=0)
-        speed = np.linalg.norm(state.v, axis=0)
-        arrived = (goal[2] < GROUND_HEIGHT_M) | (
-            (dist < self.config.goto_tolerance_m) & (speed < self.config.goto_speed_tolerance_mps)
+        tol = self.config.goto_tolerance_m
+        for k in range(self.fleet.n):
+            near = bool(state.fresh[k] and dist[k] < tol)
+            if near:
+                self._within_since.setdefault(k, now)
+                if now - self._within_since[k] >= self.config.goto_dwell_s:
+                    self._arrived.add(k)
+            else:
+                self._within_since.pop(k, None)
+                if not dist[k] < 2.0 * tol:
+                    self._arrived.discard(k)
+        arrived = (goal[2] < GROUND_HEIGHT_M) | np.isin(
+            np.arange(self.fleet.n), list(self._arrived)
         )
         flying = np.array([v is not None and v.commanded for v in self.fleet.slots])
         if not flying.any():
@@ -412,18 +433,37 @@ class Sequence:
         return False
 
     def _goto(self, now: float, state: FleetState) -> _Out:
-        """PD to the initial positions; vehicles starting on the ground idle there."""
+        """Position setpoints on a ramp to the initial positions, flown by PX4's own position
+        controller; vehicles starting on the ground idle there (acceleration setpoints)."""
         goal = self.fleet.initial_positions.T
-        a = GOTO_KP * (goal - state.p) - GOTO_KD * state.v
-        norm = np.linalg.norm(a, axis=0)
-        a *= np.where(norm > GOTO_ACCEL_MAX, GOTO_ACCEL_MAX / np.where(norm > 0, norm, 1), 1.0)
-        a[:, goal[2] < GROUND_HEIGHT_M] = setpoints.ground_idle_accel(self.g)[:, None]
+        if self._goto_from is None or self._goto_since is None:
+            self._goto_from = np.where(np.isfinite(state.p), state.p, goal)
+            self._goto_since = now
+        carrot, velocity = setpoints.ramp(
+            self._goto_from, goal, now - self._goto_since, self.config.goto_speed_mps
+        )
+        on_ground = goal[2] < GROUND_HEIGHT_M
         # Those left on the ground for later keep the setpoint stream PX4 needs to arm them.
         waiting = np.zeros(self.fleet.n, dtype=bool)
         waiting[[v.slot for v in self._waiting_on_ground()]] = True
-        mask = self._commandable(state) | (waiting & state.fresh)
-        accel, sent = self._safe_send(now, a, state, mask, None)
-        return goal, accel, sent
+        idle = (on_ground & self._commandable(state)) | (waiting & state.fresh)
+        flying = self._commandable(state) & ~on_ground
+        accel = np.tile(setpoints.ground_idle_accel(self.g)[:, None], (1, self.fleet.n))
+        eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
+        sent = self._send(now, accel, np.zeros_like(accel), eta, None, idle)
+        yaw_enu = np.array([[0.0, 0.0, self.formation.setup.law.psi_d]])
+        yaw = np.full(self.fleet.n, frames.euler_enu_ned(yaw_enu)[0, 2])
+        for k, vehicle in enumerate(self.fleet.slots):
+            if vehicle is not None and flying[k]:
+                local = placement.to_local(carrot[:, k : k + 1], self.fleet.offsets[:, k : k + 1])
+                vel = frames.enu_ned(velocity[:, k : k + 1].T)[0]
+                vehicle.send(
+                    setpoints.position_setpoint(
+                        vehicle.sysid, int(now * 1000) & 0xFFFFFFFF, local[:, 0], vel, yaw[k]
+                    )
+                )
+                sent[k] = True
+        return goal, None, sent
 
     def _fly_formation(self, now: float, t: float, state: FleetState) -> _Out:
         active = self._commandable(state)
@@ -442,6 +482,7 @@ class Sequence:
                 else "WARNING: graph of the active vehicles has no directed spanning tree"
             )
         accel, sent = self._safe_send(now, cmd.accel, state, active, cmd)
+        self.formation.sent(accel)
         if t >= self.duration_s:
             self._say(f"formation phase complete after {t:.1f} s")
             self._land(now)

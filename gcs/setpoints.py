@@ -214,6 +214,45 @@ def encode(
     ]
 
 
+def ramp(
+    start: np.ndarray, goal: np.ndarray, elapsed: float, speed: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, velocities) (3, N) of points moving from ``start`` to ``goal`` in a straight
+    line at ``speed``, ``elapsed`` seconds after leaving; they stop at the goal."""
+    delta = goal - start
+    dist = np.linalg.norm(delta, axis=0)
+    unit = delta / np.where(dist > 0, dist, 1.0)
+    travelled = np.minimum(elapsed * speed, dist)
+    moving = travelled < dist
+    return start + unit * travelled, unit * np.where(moving, speed, 0.0)
+
+
+def position_setpoint(
+    sysid: int,
+    time_boot_ms: int,
+    position_ned: np.ndarray,
+    velocity_ned: np.ndarray,
+    yaw_ned: float,
+) -> mavlink.MAVLink_message:
+    """SET_POSITION_TARGET_LOCAL_NED with a position, its velocity feed-forward and yaw, in the
+    vehicle's own local frame (type_mask 2496: PX4 runs its position and velocity loops)."""
+    p, v = position_ned.tolist(), velocity_ned.tolist()
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms,
+        sysid,
+        px4.MAV_COMP_ID_AUTOPILOT1,
+        px4.MAV_FRAME_LOCAL_NED,
+        px4.TYPEMASK_POSITION_VELOCITY,
+        *p,
+        *v,
+        0.0,
+        0.0,
+        0.0,
+        yaw_ned,
+        0.0,
+    )
+
+
 def ground_idle_accel(g: float) -> np.ndarray:
     """ENU acceleration asking for GROUND_IDLE_FRACTION of the weight (no take-off intent)."""
     return np.array([0.0, 0.0, (GROUND_IDLE_FRACTION - 1.0) * g])

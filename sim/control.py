@@ -26,8 +26,7 @@ import numpy as np
 
 from gcs.jit import jit
 from gcs.px4 import DEG
-
-G = 9.80665  # PX4's CONSTANTS_ONE_G
+from gcs.px4 import ONE_G as G
 
 
 class PositionGains(NamedTuple):

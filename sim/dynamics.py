@@ -21,13 +21,18 @@ import numpy as np
 from gcs.jit import jit
 
 if TYPE_CHECKING:
-    from gcs.mission import Mission
+    from gcs.mission import Mission, VehicleModel
 
 STATE_SIZE = 12
 
 
 class Airframe(NamedTuple):
-    """Table 1 of the paper, plus J_r from Section 5."""
+    """Table 1 of the paper, plus J_r from Section 5; the defaults are the paper's model.
+
+    The last four extend Eq. 4 towards a real multirotor (PX4's SIH airframe, docs/emulator.md):
+    linear drag, angular damping, a first-order lag of the collective thrust and its ceiling.
+    Their defaults (0, 0, 0, no ceiling) give Eq. 4 exactly.
+    """
 
     m: float = 0.5
     l: float = 0.2  # noqa: E741 - the paper's symbol
@@ -36,13 +41,38 @@ class Airframe(NamedTuple):
     iy: float = 4.85e-3
     iz: float = 8.81e-3
     jr: float = 3.357e-5
+    drag: float = 0.0  # linear drag: deceleration per m/s of airspeed (1/s), SIH_KDV / SIH_MASS
+    angular_drag: float = 0.0  # angular damping: deceleration per rad/s (1/s), SIH_KDW / I
+    thrust_tau: float = 0.0  # time constant of the collective thrust (s), SIH_T_TAU
+    thrust_max: float = np.inf  # ceiling of U1 (N)
 
 
-def airframe(mission: Mission) -> Airframe:
-    """Eq. 4's parameters from a mission's ``[vehicle]``."""
-    v = mission.vehicle
+def vehicle_airframe(v: VehicleModel, real: bool = False) -> Airframe:
+    """Eq. 4's parameters from a ``[vehicle]`` table; with ``real``, also its drag, angular
+    damping, thrust lag and ceiling (the emulator's default; the study's ``--conditions px4``)."""
     ix, iy, iz = v.inertia_kgm2
-    return Airframe(v.mass_kg, v.arm_length_m, v.gravity_mps2, ix, iy, iz, v.rotor_inertia_kgm2)
+    paper = Airframe(v.mass_kg, v.arm_length_m, v.gravity_mps2, ix, iy, iz, v.rotor_inertia_kgm2)
+    if not real:
+        return paper
+    return paper._replace(
+        drag=v.drag_per_s,
+        angular_drag=v.angular_drag_per_s,
+        thrust_tau=v.thrust_time_constant_s,
+        thrust_max=v.mass_kg * v.gravity_mps2 / v.hover_thrust,
+    )
+
+
+def airframe(mission: Mission, real: bool = False) -> Airframe:
+    """:func:`vehicle_airframe` of a mission's ``[vehicle]``."""
+    return vehicle_airframe(mission.vehicle, real)
+
+
+def real_airframe() -> Airframe:
+    """The default ``[vehicle]`` with PX4 SIH's drag, damping and thrust: what the emulator
+    flies when no mission says otherwise."""
+    from gcs.mission import VehicleModel
+
+    return vehicle_airframe(VehicleModel(), real=True)
 
 
 @jit
@@ -53,7 +83,9 @@ def derivative(
 
     ``omega_r`` (N,) is the rotor-speed sum omega_2 + omega_4 - omega_1 - omega_3 (the paper gives
     it no model; 0 is exact for its results, since the attitude law cancels the J_r terms).
-    ``accel_ext`` (3, N) is an external acceleration (wind, drag) added to the translational rows.
+    ``accel_ext`` (3, N) is an external acceleration (gusts) added to the translational rows;
+    ``af.drag`` and ``af.angular_drag`` (0 in the paper's model) damp the velocity and the
+    Euler-angle rates (near level, the body rates).
     The loop over vehicles is compiled; it keeps the step free of temporary arrays.
     """
     dx = np.empty_like(x)
@@ -66,9 +98,11 @@ def derivative(
         dx[0, i] = x[3, i]
         dx[1, i] = x[4, i]
         dx[2, i] = x[5, i]
-        dx[3, i] = (cphi * sth * cpsi + sphi * spsi) * u1_m + accel_ext[0, i]  # U_x U_1 / m
-        dx[4, i] = (cphi * sth * spsi - sphi * cpsi) * u1_m + accel_ext[1, i]  # U_y U_1 / m
-        dx[5, i] = cphi * cth * u1_m - af.g + accel_ext[2, i]
+        ux = (cphi * sth * cpsi + sphi * spsi) * u1_m  # U_x U_1 / m
+        uy = (cphi * sth * spsi - sphi * cpsi) * u1_m  # U_y U_1 / m
+        dx[3, i] = ux - af.drag * x[3, i] + accel_ext[0, i]
+        dx[4, i] = uy - af.drag * x[4, i] + accel_ext[1, i]
+        dx[5, i] = cphi * cth * u1_m - af.g - af.drag * x[5, i] + accel_ext[2, i]
         dx[6, i] = dphi
         dx[7, i] = dtheta
         dx[8, i] = dpsi
@@ -76,14 +110,25 @@ def derivative(
             dtheta * dpsi * (af.iy - af.iz) / af.ix
             - af.jr / af.ix * dtheta * omega_r[i]
             + af.l / af.ix * u[1, i]
+            - af.angular_drag * dphi
         )
         dx[10, i] = (
             dphi * dpsi * (af.iz - af.ix) / af.iy
             + af.jr / af.iy * dphi * omega_r[i]
             + af.l / af.iy * u[2, i]
+            - af.angular_drag * dtheta
         )
-        dx[11, i] = dphi * dtheta * (af.ix - af.iy) / af.iz + u[3, i] / af.iz
+        dx[11, i] = (
+            dphi * dtheta * (af.ix - af.iy) / af.iz + u[3, i] / af.iz - af.angular_drag * dpsi
+        )
     return dx
+
+
+@jit
+def thrust_lag(af: Airframe, dt: float) -> float:
+    """Fraction of the gap to the commanded thrust the rotors close in ``dt`` (exact first-order
+    step of time constant ``af.thrust_tau``; 1 without a lag)."""
+    return 1.0 - np.exp(-dt / af.thrust_tau) if af.thrust_tau > 0.0 else 1.0
 
 
 @jit

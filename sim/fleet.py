@@ -14,12 +14,18 @@ its vehicle. One tick is
 Vehicle i is placed at its mission position on the ground; its home (lat, lon, alt) is the
 geodetic position of that point from the fleet reference (PX4's default SITL home unless given),
 and it reports LOCAL_POSITION_NED from its own origin there, like separate PX4 instances.
+
+By default the airframe is PX4 SITL's SIH quadrotor as shipped (linear drag, angular damping, a
+lagging thrust with a ceiling, a hover thrust PX4 only approximates with MPC_THR_HOVER), the
+attitude loop responds like PX4's (:func:`sim.inner.px4_loop`) and every stream reports an
+EKF-like estimate (:mod:`sim.disturbances`), not the truth; the truth goes out as SIH's
+HIL_STATE_QUATERNION (:meth:`Fleet.truth`). :meth:`FleetOptions.ideal` is the idealised vehicle
+of Eq. 4 that earlier versions flew, for teaching and debugging.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -28,16 +34,17 @@ from gcs import frames, px4
 from gcs.law import thrust_to_attitude
 from sim.autopilot import Autopilot, DemandKind, Kinematics, Text
 from sim.control import gains_from_params, position_control
-from sim.dynamics import Airframe, initial_state
+from sim.disturbances import ErrorModel, EstimateErrors, Gusts
+from sim.dynamics import Airframe, initial_state, real_airframe
 from sim.faults import Faults
-from sim.inner import InnerLoop, px4_loop
+from sim.inner import InnerLoop, ideal_loop, px4_loop
 from sim.mavface import MavFace
 from sim.params import Params
 from sim.plant import advance
 from sim.reference import new_reference
 from sim.telemetry import Telemetry, estimate
 
-GUST_TIME_CONSTANT_S = 2.0  # first-order (Ornstein-Uhlenbeck) gust correlation time
+TRUTH_RATE_HZ = 25.0  # SIH's HIL_STATE_QUATERNION on its display link
 
 
 @dataclass(frozen=True)
@@ -46,12 +53,19 @@ class FleetOptions:
 
     reference: tuple[float, float, float] = px4.DEFAULT_HOME
     seed: int = 0
-    noise_m: float = 0.0  # sensor noise: sigma of reported position (m) and velocity (m/s)
     wind_mps2: float = 0.0  # gusts: sigma of the external acceleration (m/s^2)
     physics_dt: float = 0.001
     control_dt: float = 0.01  # PX4's position control runs at ~100 Hz too
     inner: InnerLoop = field(default_factory=px4_loop)  # the vehicles' attitude loop
-    airframe: Airframe = field(default_factory=Airframe)
+    airframe: Airframe = field(default_factory=real_airframe)
+    errors: ErrorModel = field(default_factory=ErrorModel.px4)  # the estimate's errors
+
+    def idealised(self) -> FleetOptions:
+        """The same options on the ideal vehicle: Eq. 4 without drag, damping or thrust lag,
+        the fast attitude loop, the truth as the estimate (``sim serve --ideal``)."""
+        af = self.airframe
+        paper = Airframe(af.m, af.l, af.g, af.ix, af.iy, af.iz, af.jr)
+        return replace(self, airframe=paper, inner=ideal_loop(), errors=ErrorModel.ideal())
 
 
 class Fleet:
@@ -78,13 +92,16 @@ class Fleet:
         self.x = initial_state(self.origins, attitudes)
         self.ref = new_reference(self.x[6:9].copy())
         self.eta_cmd = self.x[6:9].copy()
-        self.u1 = np.zeros(n)
+        self.u1 = np.zeros(n)  # commanded collective thrust (N)
+        self.thrust = np.zeros(n)  # the thrust the rotors give, lagging u1 (N)
         self.vel_int = np.zeros((3, n))
         self.contact = np.ones(n, dtype=bool)
         self._vel_prev = np.zeros((3, n))
         self._accel = np.zeros((3, n))
-        self._gust = np.zeros((3, n))
         self._rng = np.random.default_rng(options.seed)
+        self._errors = EstimateErrors(options.errors, n, self._rng)
+        self._gusts = Gusts(options.wind_mps2, n, self._rng)
+        self._truth_due = 0.0
         self._gains_version = -1  # MPC_* gains, rebuilt when vehicle 1's parameters change
         self._gains = gains_from_params(Params(1))
         lat, lon, alt = frames.ned_to_geodetic(frames.enu_ned(self.origins), options.reference)
@@ -97,23 +114,34 @@ class Fleet:
         self.faults = Faults(sysids, options.seed)
         self.tel = self._estimate(self._accel)
 
+    @property
+    def hover_thrust(self) -> np.ndarray:
+        """(N,) the normalised thrust that really holds each vehicle's weight: the airframe's,
+        which PX4's MPC_THR_HOVER only approximates (the ideal vehicle: MPC_THR_HOVER)."""
+        af = self.options.airframe
+        if np.isfinite(af.thrust_max):
+            return np.full(self.n, af.m * af.g / af.thrust_max)
+        return np.array([p["MPC_THR_HOVER"] for p in self.params])
+
     def warm_up(self) -> None:
         """Compile the numba kernels (seconds on a cold cache) before the clock starts, so the
         first ticks are not late; the state is left untouched."""
         opts = self.options
-        self._advance(self.x.copy(), self.ref.copy(), 0, self._gust)
+        self._advance(self.x.copy(), self.ref.copy(), self.thrust.copy(), 0, self._gusts.current)
         thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
         zero = np.zeros((3, self.n))
         position_control(zero, zero, zero, zero, zero, zero, zero, opts.control_dt, self._gains)
 
     def _advance(
-        self, x: np.ndarray, ref: np.ndarray, steps: int, accel_ext: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``steps`` physics steps of every vehicle (sim.plant.advance) from ``x``, ``ref``."""
+        self, x: np.ndarray, ref: np.ndarray, thrust: np.ndarray, steps: int, accel_ext: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``steps`` physics steps of every vehicle (sim.plant.advance) from ``x``, ``ref`` and
+        the rotors' ``thrust``."""
         opts = self.options
         return advance(
             x,
             ref,
+            thrust,
             self.eta_cmd,
             self.u1,
             opts.airframe,
@@ -160,37 +188,40 @@ class Fleet:
                 out += self._outgoing(i, self.faces[i].statustexts(texts))
         self._control(tel)
         steps = round(opts.control_dt / opts.physics_dt)
-        self.x, self.ref, self.contact = self._advance(self.x, self.ref, steps, self._wind())
+        self.x, self.ref, self.thrust, self.contact = self._advance(
+            self.x, self.ref, self.thrust, steps, self._gusts.step(opts.control_dt)
+        )
         self.t = round(self.t + opts.control_dt, 9)
         self._accel = (self.x[3:6] - self._vel_prev) / opts.control_dt
         self._vel_prev = self.x[3:6].copy()
+        self._errors.step(opts.control_dt)
         self.tel = self._estimate(self._accel)
         for i, face in enumerate(self.faces):
             out += self._outgoing(i, face.poll(self.t, self.tel))
         return out
 
-    def _estimate(self, accel_enu: np.ndarray) -> Telemetry:
+    def _estimate(self, accel_enu: np.ndarray, truth: bool = False) -> Telemetry:
+        """What the estimators report (``truth``: the ground truth instead)."""
         force = accel_enu.copy()
         force[2] += self.options.airframe.g
-        noise = (self._rng, self.options.noise_m) if self.options.noise_m > 0 else None
-        return estimate(self.x, self.origins, self.options.reference, force, self.contact, noise)
+        errors = None if truth else self._errors.current
+        return estimate(self.x, self.origins, self.options.reference, force, self.contact, errors)
 
-    def _wind(self) -> np.ndarray:
-        sigma = self.options.wind_mps2
-        if sigma <= 0:
-            return self._gust
-        a = self.options.control_dt / GUST_TIME_CONSTANT_S
-        self._gust = self._gust * (1 - a) + sigma * math.sqrt(2 * a) * self._rng.normal(
-            size=self._gust.shape
-        )
-        return self._gust
+    def truth(self) -> list[tuple[int, bytes]]:
+        """SIH's ground truth when due (HIL_STATE_QUATERNION at 25 Hz, per vehicle, for its
+        display link); empty otherwise."""
+        if self.t + 1e-9 < self._truth_due:
+            return []
+        self._truth_due = max(self._truth_due + 1.0 / TRUTH_RATE_HZ, self.t)
+        tel = self._estimate(self._accel, truth=True)
+        return [(i, face.hil_state(self.t, tel)) for i, face in enumerate(self.faces)]
 
     def _control(self, tel: Telemetry) -> None:
         """Demands -> commanded ENU Euler angles and thrust U1 for every vehicle."""
         af = self.options.airframe
         demands = [ap.demand() for ap in self.autopilots]
         kind = np.array([d.kind for d in demands])
-        hover = np.array([p["MPC_THR_HOVER"] for p in self.params])
+        hover = self.hover_thrust
         if self._gains_version != self.params[0].version:
             self._gains = gains_from_params(self.params[0])
             self._gains_version = self.params[0].version

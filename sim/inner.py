@@ -10,9 +10,14 @@ Two loops, both Eqs. 24-36 (:mod:`sim.attitude`):
   angles; for ``improved``, ``[control.improved]``'s bandwidth, damping and boundary layer on a
   command filter. The study's default.
 * ``px4``: what a PX4 autopilot's attitude controller amounts to for the position law, and what
-  the emulator's vehicles fly: 20 rad/s critically damped, a 0.05 rad/s boundary layer, desired
-  angles through a 25 rad/s command filter (PX4's attitude P of 6.5 /s on a ~20 rad/s rate loop
-  settles in ~0.2 s, as this does).
+  the emulator's vehicles fly: PX4's attitude loop is a P of MC_ROLL_P = 6.5 /s on the angle
+  error into a rate loop, with no feed-forward of the setpoint's rate, so the tilt follows its
+  setpoint with a lag of 1 / MC_ROLL_P = 0.15 s. Here the desired angles go through a critically
+  damped command filter of that lag (2 / omega = 1 / MC_ROLL_P) and Eqs. 24-36 at 20 rad/s track
+  the filter; with the rotors' 0.05 s (SIH_T_TAU) the acceleration lags its setpoint by about
+  0.2 s, as PX4's does (docs/px4-conformance.md, "Response").
+* ``ideal``: the idealised loop of earlier versions (20 rad/s on a 25 rad/s filter, about 0.1 s
+  of lag), flown by ``sim serve --ideal``.
 
 The position law never sees which loop runs; the transient does. A run starts every vehicle at
 its Table 3 attitude with the reference on the law's first command: the paper's gains (k0 = 1,
@@ -27,19 +32,22 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from gcs import px4
 from gcs.jit import jit
 from gcs.mission import Mission
 from sim import reference
 from sim.attitude import AttitudeGains, bandwidth_attitude_gains
 
-AttitudeLoopKind = Literal["mission", "px4"]
-ATTITUDE_LOOPS: tuple[AttitudeLoopKind, ...] = ("mission", "px4")
+AttitudeLoopKind = Literal["mission", "px4", "ideal"]
+ATTITUDE_LOOPS: tuple[AttitudeLoopKind, ...] = ("mission", "px4", "ideal")
 
 DIFFERENCE = 0
 FILTER = 1
 
 PX4_BANDWIDTH_RADPS = 20.0
-PX4_REFERENCE_RADPS = 25.0
+IDEAL_REFERENCE_RADPS = 25.0
+# PX4's attitude P gain (MC_ROLL_P = MC_PITCH_P = 6.5): the tilt's lag is its inverse.
+PX4_REFERENCE_RADPS = 2.0 * px4.PARAM_DEFAULTS["MC_ROLL_P"][1]
 
 
 class InnerLoop(NamedTuple):
@@ -61,7 +69,7 @@ def filtered_loop(
     zeta: float = 1.0,
     k2: float = 0.001,
     boundary: float = 0.05,
-    reference_omega: float = PX4_REFERENCE_RADPS,
+    reference_omega: float = IDEAL_REFERENCE_RADPS,
 ) -> InnerLoop:
     """Eqs. 24-36 at bandwidth ``omega``, boundary layer, command-filtered desired angles."""
     return InnerLoop(
@@ -71,6 +79,11 @@ def filtered_loop(
 
 def px4_loop() -> InnerLoop:
     """The emulator's default, PX4-like attitude loop."""
+    return filtered_loop(PX4_BANDWIDTH_RADPS, reference_omega=PX4_REFERENCE_RADPS)
+
+
+def ideal_loop() -> InnerLoop:
+    """The idealised loop of ``sim serve --ideal``."""
     return filtered_loop(PX4_BANDWIDTH_RADPS)
 
 
@@ -78,6 +91,8 @@ def for_mission(mission: Mission, kind: AttitudeLoopKind = "mission") -> InnerLo
     """The attitude loop ``kind`` for a mission (its own, or the PX4-like one)."""
     if kind == "px4":
         return px4_loop()
+    if kind == "ideal":
+        return ideal_loop()
     c = mission.control
     if c.law == "improved":
         im = c.improved

@@ -163,3 +163,39 @@ class Links:
         for ep in set(self._by_vehicle):
             if ep.transport is not None:
                 ep.transport.close()
+
+
+class TruthLink(asyncio.DatagramProtocol):
+    """Send-only: each vehicle's ground truth to ``remote_base + i`` on ``host`` (SIH's display
+    link). One socket with an ephemeral source port for all vehicles: a listener does not care
+    where it comes from, and emulators side by side never fight over a bound port."""
+
+    def __init__(self, host: str, remote_base: int) -> None:
+        self.host = host
+        self.remote_base = remote_base
+        self.transport: asyncio.DatagramTransport | None = None
+        self.sent = 0
+
+    @classmethod
+    async def open(cls, host: str, remote_base: int) -> TruthLink:
+        loop = asyncio.get_running_loop()
+        link = cls(host, remote_base)
+        await loop.create_datagram_endpoint(lambda: link, local_addr=(host, 0))
+        return link
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def error_received(self, exc: Exception) -> None:
+        pass  # nobody listening: expected, SIH keeps sending too
+
+    def send(self, packets: list[tuple[int, bytes]]) -> None:
+        if self.transport is None:
+            return
+        for i, data in packets:
+            self.transport.sendto(data, (self.host, min(self.remote_base + i, 65535)))
+            self.sent += 1
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()

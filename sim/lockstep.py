@@ -1,11 +1,14 @@
 """The offline closed loop: formation law, desired-angle reference, attitude law and Eq. 4, in
 lockstep at one fixed step (the study's runs; no I/O, no clock).
 
-Each step at time t_k: the position law and the graph from the current states (gcs.formation;
-or held from the last of its samples at a ground station's rate), the
-reference of the desired angles (sim.reference), the attitude inputs (sim.attitude), then one RK4
-step of the model with all inputs held (sim.dynamics). The compiled :func:`advance` runs a chunk of
-steps so a caller can show progress between chunks at no cost to the loop.
+Each step at time t_k: the position law, its observers and the graph from the reported states
+(gcs.formation; sampled every ``law_every`` steps and held in between, as a ground station
+does), the reference of the desired angles (sim.reference), the attitude inputs (sim.attitude),
+the rotors' thrust lag, then one RK4 step of the model with all inputs held (sim.dynamics). What
+the law sees is the truth plus the estimate errors of :mod:`sim.disturbances`, and the model feels
+gusts, when :func:`sim.study.run` draws them (the study's ``--conditions px4``); the airframe's
+drag is in Eq. 4's rows. The compiled :func:`advance` runs a chunk of steps so a caller can show
+progress between chunks at no cost to the loop.
 """
 
 from __future__ import annotations
@@ -16,20 +19,43 @@ import numpy as np
 
 from gcs.formation import Setup, desired_states, formation_step
 from gcs.jit import jit
+from gcs.observer import ObserverState, new_state
 from sim.attitude import attitude_inputs, wrap
-from sim.dynamics import Airframe, rk4_step
+from sim.dynamics import Airframe, rk4_step, thrust_lag
 from sim.inner import InnerLoop, reference_step
+
+# Rows of the per-sample disturbance array: position error, velocity error (both ENU, added to
+# what the law sees), gust acceleration (ENU, held until the next sample).
+POSITION_ERROR = slice(0, 3)
+VELOCITY_ERROR = slice(3, 6)
+GUST = slice(6, 9)
+DISTURBANCE_ROWS = 9
 
 
 class Trace(NamedTuple):
-    """Samples at every step: time (K,), and (K, 3, N) positions, desired positions, angles and
+    """Samples at every step: time (K,), and (K, 3, N) true positions, positions as the law's
+    estimate reports them (the truth without estimate errors), desired positions, angles and
     desired angles."""
 
     t: np.ndarray
     p: np.ndarray
+    p_seen: np.ndarray
     pd: np.ndarray
     eta: np.ndarray
     eta_d: np.ndarray
+
+
+class LoopState(NamedTuple):
+    """What the loop carries from one chunk to the next: the model's state (12, N), the angle
+    reference (3, 3, N), the law's held output (4, N: U1, desired angles), the rotors' thrust
+    (N,), the observers and the last commanded acceleration (3, N)."""
+
+    x: np.ndarray
+    ref: np.ndarray
+    held: np.ndarray
+    thrust: np.ndarray
+    obs: ObserverState
+    accel: np.ndarray
 
 
 def new_trace(steps: int, n: int) -> Trace:
@@ -40,6 +66,20 @@ def new_trace(steps: int, n: int) -> Trace:
         np.zeros((steps, 3, n)),
         np.zeros((steps, 3, n)),
         np.zeros((steps, 3, n)),
+        np.zeros((steps, 3, n)),
+    )
+
+
+def new_loop(x: np.ndarray) -> LoopState:
+    """The loop at rest in state ``x`` (12, N), nothing commanded yet."""
+    n = x.shape[1]
+    return LoopState(
+        x,
+        np.zeros((3, 3, n)),
+        np.zeros((4, n)),
+        np.zeros(n),
+        new_state(n),
+        np.zeros((3, n)),
     )
 
 
@@ -48,31 +88,43 @@ def advance(
     setup: Setup,
     inner: InnerLoop,
     af: Airframe,
-    x: np.ndarray,
-    ref: np.ndarray,
-    held: np.ndarray,
+    state: LoopState,
     k0: int,
     steps: int,
     dt: float,
     law_every: int,
+    disturbance: np.ndarray,
     trace: Trace,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Run steps k0 .. k0 + steps - 1 from state ``x`` (12, N), reference ``ref`` (3, 3, N) and
-    the law's last output ``held`` (4, N: U1, then the desired angles), writing samples into
-    ``trace``; returns the new (x, ref, held). The position law runs every ``law_every``-th step
-    and its output is held in between, as a ground station samples it (1: every step)."""
+) -> LoopState:
+    """Run steps k0 .. k0 + steps - 1 from ``state``, writing samples into ``trace``; returns
+    the new state. The position law runs every ``law_every``-th step and its output is held in
+    between (1: every step). ``disturbance`` (J, 9, N) holds the estimate errors and gusts of the
+    law samples of this chunk, in order (J = 0: none)."""
+    x, ref, held, thrust, obs, a_prev = state
     n = x.shape[1]
     active = np.ones(n, dtype=np.bool_)
     omega_r = np.zeros(n)
-    accel_ext = np.zeros((3, n))
+    gust = np.zeros((3, n))
+    p_error = np.zeros((3, n))
     u = np.zeros((4, n))
+    lag = thrust_lag(af, dt)
+    j = 0
     for k in range(k0, k0 + steps):
         t = k * dt
         p = np.ascontiguousarray(x[0:3])
         v = np.ascontiguousarray(x[3:6])
         eta = np.ascontiguousarray(x[6:9])
         if k % law_every == 0:
-            _, u1, eta_d, pd, _, _ = formation_step(setup, t, p, v, eta, active)
+            v_seen = v
+            if disturbance.shape[0] > 0:
+                p_error = np.ascontiguousarray(disturbance[j, POSITION_ERROR])
+                v_seen = v + disturbance[j, VELOCITY_ERROR]
+                gust = np.ascontiguousarray(disturbance[j, GUST])
+                j += 1
+            acc, u1, eta_d, pd, _, _, obs = formation_step(
+                setup, t, p + p_error, v_seen, eta, active, obs, a_prev, law_every * dt
+            )
+            a_prev = acc
             held[0] = u1
             held[1:4] = eta_d
         else:
@@ -80,17 +132,20 @@ def advance(
         eta_d = np.ascontiguousarray(held[1:4])
         if k == 0:
             ref[0] = eta_d  # at rest on the first command: no derivative kick
+            thrust[:] = held[0]
         ref = reference_step(inner, ref, eta_d, dt)
-        u[0] = held[0]
+        thrust = thrust + lag * (np.minimum(held[0], af.thrust_max) - thrust)
+        u[0] = thrust
         u[1:4] = attitude_inputs(x, ref[0], ref[1], ref[2], af, inner.gains, omega_r)
         trace.t[k] = t
         trace.p[k] = p
+        trace.p_seen[k] = p + p_error
         trace.pd[k] = pd
         trace.eta[k] = eta
         for a in range(3):
             trace.eta_d[k, a] = eta_d[a]
-        x = rk4_step(x, u, af, dt, omega_r, accel_ext)
-    return x, ref, held
+        x = rk4_step(x, u, af, dt, omega_r, gust)
+    return LoopState(x, ref, held, thrust, obs, a_prev)
 
 
 def attitude_error(trace: Trace) -> np.ndarray:

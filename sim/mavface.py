@@ -506,6 +506,34 @@ class MavFace:
         self._ping_seq += 1
         return mav.MAVLink_ping_message(int(t * 1e6), self._ping_seq - 1, 0, 0)
 
+    def hil_state(self, t: float, truth: Telemetry) -> bytes:
+        """HIL_STATE_QUATERNION of the ground truth, as SIH sends it on its display link
+        (fields as in ../shared/px4/flights/README.md: degE7, mm AMSL, cm/s NED, mG)."""
+        i = self.index
+        q, r, v, a = truth.q[i], truth.rates[i], truth.vel[i], truth.acc[i]
+        speed = round(math.hypot(v[0], v[1]) * 100)
+        mg = 1000.0 / px4.ONE_G
+        return self._codec.encode(
+            mav.MAVLink_hil_state_quaternion_message(
+                int(t * 1e6),
+                list(q),
+                r[0],
+                r[1],
+                r[2],
+                round(truth.lat[i] * 1e7),
+                round(truth.lon[i] * 1e7),
+                round(truth.alt[i] * 1e3),
+                round(v[0] * 100),
+                round(v[1] * 100),
+                round(v[2] * 100),
+                speed,
+                speed,
+                round(a[0] * mg),
+                round(a[1] * mg),
+                round(a[2] * mg),
+            )
+        )
+
     def _highres_imu(self, t: float) -> mav.MAVLink_message:
         i, tel = self.index, self.tel
         a, r = tel.acc[i], tel.rates[i]

@@ -17,16 +17,18 @@ import os
 import signal
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from gcs import px4
 from gcs.codec import load_signing_key
-from gcs.mission import Mission, MissionError, load_mission
-from sim.dynamics import Airframe, airframe
+from gcs.mission import Mission, MissionError, VehicleModel, load_mission
+from sim.disturbances import ErrorModel
+from sim.dynamics import vehicle_airframe
 from sim.fleet import Fleet, FleetOptions
-from sim.links import Links
+from sim.links import Links, TruthLink
 
 # At most this many ticks between two looks at the sockets when behind: catching up in small
 # steps keeps the emulator clock smooth for a GCS that follows time_boot_ms.
@@ -131,11 +133,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fleet reference (PX4's default home)",
     )
     p.add_argument(
+        "--ideal",
+        action="store_true",
+        help="the idealised vehicle of Eq. 4 for teaching and debugging: no drag, damping or "
+        "thrust lag, a fast attitude loop, the truth as the estimate (default: PX4 SITL's SIH "
+        "quadrotor and EKF-like estimate, from the mission's [vehicle])",
+    )
+    p.add_argument(
         "--noise",
         type=_non_negative,
-        default=0.0,
+        default=None,
         metavar="SIGMA",
-        help="sensor noise on position (m) and velocity (m/s); default off",
+        help="white noise on reported position (m) and velocity (m/s), replacing the "
+        "mission's [vehicle.estimator] white noise",
+    )
+    p.add_argument(
+        "--truth-port",
+        type=_port,
+        default=px4.TRUTH_REMOTE_PORT_BASE,
+        metavar="PORT",
+        help="vehicle i sends its ground truth (HIL_STATE_QUATERNION, 25 Hz) to PORT+i on "
+        "--remote-host, like SIH's display link (default 19410; 0 = off)",
     )
     p.add_argument(
         "--wind",
@@ -223,6 +241,9 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
         await links.open_per_vehicle(
             args.bind, args.local_port, args.remote_host, args.remote_port, args.remote_port_max
         )
+    truth = None
+    if args.truth_port:
+        truth = await TruthLink.open(args.remote_host, args.truth_port)
     control = None
     if args.control_port is not None:
         try:
@@ -259,6 +280,8 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
             ticks = 0
             while fleet.t + dt <= target + 1e-9 and ticks < BATCH_TICKS:
                 links.send(fleet.tick())
+                if truth is not None:
+                    truth.send(fleet.truth())
                 ticks += 1
             if ticks < BATCH_TICKS and math.isfinite(args.speed):
                 wait = (fleet.t + dt - (loop.time() - start) * args.speed) / args.speed
@@ -269,6 +292,8 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
     finally:
         wall = loop.time() - start
         links.close()
+        if truth is not None:
+            truth.close()
         if control is not None:
             control.close()
         s = links.stats
@@ -283,19 +308,34 @@ async def _serve(args: argparse.Namespace, fleet: Fleet, signing_key: bytes | No
     return 0
 
 
+def fleet_options(args: argparse.Namespace, vehicle: VehicleModel) -> FleetOptions:
+    """The emulator's options from the command line and the mission's ``[vehicle]``."""
+    estimator = vehicle.estimator
+    if args.noise is not None:
+        estimator = estimator.model_copy(
+            update={"white_position_m": args.noise, "white_velocity_mps": args.noise}
+        )
+    options = FleetOptions(
+        reference=tuple(args.home),
+        seed=args.seed,
+        wind_mps2=args.wind,
+        airframe=vehicle_airframe(vehicle, real=True),
+        errors=ErrorModel.from_mission(estimator),
+    )
+    if args.ideal:
+        options = options.idealised()
+        if args.noise is not None:
+            options = replace(options, errors=ErrorModel.from_mission(estimator).white_only())
+    return options
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the emulator; returns the process exit code."""
     try:
         positions, sysids, mission = _positions(args)
         if args.shared_port is None and args.local_port + len(sysids) - 1 > 65535:
             raise ValueError(f"--local-port {args.local_port} + {len(sysids)} vehicles > 65535")
-        options = FleetOptions(
-            reference=tuple(args.home),
-            seed=args.seed,  # type: ignore[arg-type]
-            noise_m=args.noise,
-            wind_mps2=args.wind,
-            airframe=Airframe() if mission is None else airframe(mission),
-        )
+        options = fleet_options(args, VehicleModel() if mission is None else mission.vehicle)
         key = None if args.signing_key is None else load_signing_key(args.signing_key)
         fleet = Fleet(positions, sysids, options, unix_boot_s=time.time())
         if key is not None:

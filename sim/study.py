@@ -6,15 +6,21 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from gcs import topology
+from gcs import frames, topology
 from gcs.formation import setup_from_mission
 from gcs.mission import Mission
 from sim import inner, lockstep, metrics
+from sim.disturbances import ErrorModel, EstimateErrors, Gusts
 from sim.dynamics import airframe, initial_state
+
+Conditions = Literal["paper", "px4"]
+CONDITIONS: tuple[Conditions, ...] = ("paper", "px4")
+# What ``--conditions px4`` samples the law at: the ground station's default control rate.
+FLIGHT_CONTROL_RATE_HZ = 50.0
 
 CHUNK_S = 1.0  # progress granularity; the compiled loop runs a whole chunk per call
 DIVERGED_M = 1e3  # a run whose error passes this is stopped and reported as diverged
@@ -30,11 +36,14 @@ class RunResult:
     eigenvalues: np.ndarray
     attitude_loop: inner.AttitudeLoopKind
     control_rate_hz: float | None
+    conditions: Conditions = "paper"
+    wind_mps2: float = 0.0
     pos_err: np.ndarray = field(init=False)  # (K, 3, N)
     att_err: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.pos_err = self.trace.p - self.trace.pd
+        self.seen_err = self.trace.p_seen - self.trace.pd  # as the vehicles' estimates report
         self.att_err = lockstep.attitude_error(self.trace)
 
     @property
@@ -47,6 +56,8 @@ class RunResult:
         pos_rmse = metrics.rmse(self.pos_err)
         att_rmse = metrics.rmse(self.att_err)
         after10 = metrics.rmse(self.pos_err, t >= 10.0)
+        seen10 = metrics.rmse(self.seen_err, t >= 10.0)
+        seen_final = np.linalg.norm(self.seen_err[-1], axis=0)
         final = np.linalg.norm(self.pos_err[-1], axis=0)
         settle_p = metrics.settling_times(t, self.pos_err, metrics.POSITION_BAND_M)
         settle_a = metrics.settling_times(t, self.att_err, metrics.ATTITUDE_BAND_RAD)
@@ -61,6 +72,8 @@ class RunResult:
                     "pos_rmse_m": _num(pos_rmse[i]),
                     "att_rmse_rad": _num(att_rmse[i]),
                     "pos_rmse_after_10s_m": _num(after10[i]),
+                    "seen_pos_rmse_after_10s_m": _num(seen10[i]),
+                    "final_seen_pos_err_m": _num(seen_final[i]),
                     "att_rmse_after_10s_rad": _num(metrics.rmse(self.att_err, t >= 10.0)[i]),
                     "final_pos_err_m": _num(final[i]),
                     "settling_s": {ax: _num(settle[a, i]) for a, ax in enumerate(metrics.AXES)},
@@ -72,6 +85,8 @@ class RunResult:
             "law": self.mission.control.law,
             "attitude_loop": self.attitude_loop,
             "control_rate_hz": self.control_rate_hz,
+            "conditions": self.conditions,
+            "wind_mps2": self.wind_mps2,
             "duration_s": self.mission.duration_s,
             "step_s": self.mission.run.step_s,
             "diverged_at_s": self.diverged_at_s,
@@ -116,30 +131,44 @@ def formation_eigenvalues(mission: Mission) -> np.ndarray:
 def run(
     mission: Mission,
     on_progress: Callable[[int], None] | None = None,
-    attitude_loop: inner.AttitudeLoopKind = "mission",
+    attitude_loop: inner.AttitudeLoopKind | None = None,
     control_rate_hz: float | None = None,
+    conditions: Conditions = "paper",
+    wind_mps2: float = 0.0,
+    seed: int = 0,
 ) -> RunResult:
-    """Simulate one mission for its duration at its step, under the vehicles' ``attitude_loop``
-    (:mod:`sim.inner`), the position law sampled at ``control_rate_hz`` (None: every step);
-    ``on_progress(steps)`` after chunks."""
+    """Simulate one mission for its duration at its step.
+
+    ``conditions``: ``paper``, the paper's model as printed (no drag, the truth as the law's
+    input, the mission's own attitude loop, the law at every step); ``px4``, what a flight
+    against PX4 SITL meets (the mission's ``[vehicle]`` drag, damping and thrust lag, its
+    ``[vehicle.estimator]`` errors in what the law sees, PX4's attitude loop, the law at 50 Hz).
+    ``attitude_loop`` (:mod:`sim.inner`) and ``control_rate_hz`` (None: the conditions'
+    default; under ``paper``, every step) override; ``wind_mps2`` adds gusts; ``seed`` seeds
+    errors and gusts. ``on_progress(steps)`` after chunks."""
+    real = conditions == "px4"
+    loop_kind = attitude_loop or ("px4" if real else "mission")
+    if control_rate_hz is None and real:
+        control_rate_hz = FLIGHT_CONTROL_RATE_HZ
     dt = mission.run.step_s
     steps = round(mission.duration_s / dt) + 1  # samples at t = 0, dt, ..., duration
     setup = setup_from_mission(mission)
-    loop = inner.for_mission(mission, attitude_loop)
-    af = airframe(mission)
-    x = initial_state(mission.initial_positions, mission.initial_attitudes)
-    ref = np.zeros((3, 3, mission.n))
-    held = np.zeros((4, mission.n))
+    loop = inner.for_mission(mission, loop_kind)
+    af = airframe(mission, real=real)
+    state = lockstep.new_loop(initial_state(mission.initial_positions, mission.initial_attitudes))
     law_every = 1 if control_rate_hz is None else max(1, round(1.0 / (control_rate_hz * dt)))
     trace = lockstep.new_trace(steps, mission.n)
     chunk = max(1, round(CHUNK_S / dt))
+    draw = _disturbances(mission, real, wind_mps2, seed, law_every * dt)
     done = 0
     diverged_at = None
     while done < steps:
         count = min(chunk, steps - done)
-        x, ref, held = lockstep.advance(
-            setup, loop, af, x, ref, held, done, count, dt, law_every, trace
+        samples = len(range(-(-done // law_every) * law_every, done + count, law_every))
+        state = lockstep.advance(
+            setup, loop, af, state, done, count, dt, law_every, draw(samples), trace
         )
+        x = state.x
         done += count
         if on_progress is not None:
             on_progress(count)
@@ -151,7 +180,41 @@ def run(
             trace = lockstep.Trace(*(a[:done] for a in trace))
             break
     eigenvalues = formation_eigenvalues(mission)
-    return RunResult(mission, trace, diverged_at, eigenvalues, attitude_loop, control_rate_hz)
+    return RunResult(
+        mission,
+        trace,
+        diverged_at,
+        eigenvalues,
+        loop_kind,
+        control_rate_hz,
+        conditions,
+        wind_mps2,
+    )
+
+
+def _disturbances(
+    mission: Mission, real: bool, wind_mps2: float, seed: int, period: float
+) -> Callable[[int], np.ndarray]:
+    """A source of the next ``count`` law samples' estimate errors and gusts, (count, 9, N),
+    ENU (empty when there are none)."""
+    n = mission.n
+    rng = np.random.default_rng(seed)
+    model = ErrorModel.from_mission(mission.vehicle.estimator) if real else ErrorModel.ideal()
+    errors = EstimateErrors(model, n, rng)
+    gusts = Gusts(wind_mps2, n, rng)
+    if model.is_ideal and wind_mps2 <= 0:
+        return lambda count: np.zeros((0, lockstep.DISTURBANCE_ROWS, n))
+
+    def draw(count: int) -> np.ndarray:
+        out = np.empty((count, lockstep.DISTURBANCE_ROWS, n))
+        for j in range(count):
+            e = errors.step(period)
+            out[j, lockstep.POSITION_ERROR] = frames.enu_ned(e.position).T
+            out[j, lockstep.VELOCITY_ERROR] = frames.enu_ned(e.velocity).T
+            out[j, lockstep.GUST] = gusts.step(period)
+        return out
+
+    return draw
 
 
 def write_json(results: list[RunResult], path: Path) -> None:

@@ -2,9 +2,11 @@
 
 The physics runs in one shared ENU frame (:mod:`sim.dynamics`); every PX4 instance reports in its
 own local NED frame whose origin is its home on the ground (FACTS.md, "one local frame each"), so
-a vehicle at rest reports x = y = z = 0 wherever it stands. Geodetic positions come from the fleet
-reference through PX4's projection (:mod:`gcs.frames`). Optional sensor noise (off by default,
-seeded) perturbs the reported position and velocity like a coarse EKF.
+a vehicle at rest reports x = y = z = 0 wherever it stands (up to its estimate error).
+Geodetic positions come from the fleet reference through PX4's projection (:mod:`gcs.frames`).
+The estimate is the truth plus the errors of :mod:`sim.disturbances` (PX4 EKF2-like by default,
+none with ``sim serve --ideal``); without errors this is the ground truth SIH sends as
+HIL_STATE_QUATERNION.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gcs import frames
+from sim.disturbances import Errors
 
 
 class Telemetry(NamedTuple):
@@ -37,20 +40,19 @@ def estimate(
     reference: tuple[float, float, float],
     specific_force_enu: np.ndarray,
     ground: np.ndarray,
-    noise: tuple[np.random.Generator, float] | None = None,
+    errors: Errors | None = None,
 ) -> Telemetry:
-    """Telemetry from the (12, N) ENU state; ``origins_enu`` (N, 3) are the local origins."""
-    pos_enu = x[0:3].T
-    vel_enu = x[3:6].T
-    pos = frames.enu_ned(pos_enu - origins_enu)
-    vel = frames.enu_ned(vel_enu)
-    if noise is not None:
-        rng, sigma = noise
-        pos = pos + rng.normal(0.0, sigma, pos.shape)
-        vel = vel + rng.normal(0.0, sigma, vel.shape)
+    """Telemetry from the (12, N) ENU state; ``origins_enu`` (N, 3) are the local origins;
+    ``errors`` (NED, FRD) are added to what the estimator reports (None: the truth)."""
+    pos = frames.enu_ned(x[0:3].T - origins_enu)
+    vel = frames.enu_ned(x[3:6].T)
     euler = frames.euler_enu_ned(x[6:9].T)
+    if errors is not None:
+        pos = pos + errors.position
+        vel = vel + errors.velocity
+        euler = euler + errors.attitude
     rates = frames.body_rates_flu_frd(frames.euler_rates_to_body_rates(x[6:9].T, x[9:12].T))
-    lat, lon, alt = frames.ned_to_geodetic(frames.enu_ned(pos_enu), reference)
+    lat, lon, alt = frames.ned_to_geodetic(pos + frames.enu_ned(origins_enu), reference)
     return Telemetry(
         pos=pos,
         vel=vel,

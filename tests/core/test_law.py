@@ -78,7 +78,7 @@ def test_paper_law_is_eq_13_by_hand():
     v = np.array([[0.5], [0.0], [-0.5]])
     pd, vd, ad = np.zeros((3, 1)), np.array([[0.0], [0.0], [0.2]]), np.zeros((3, 1))
     eta = np.array([[0.1], [0.05], [0.3]])
-    acc, u1, eta_d = law.position_law(p, v, eta, pd, vd, ad, np.zeros((1, 1)), prm)
+    acc, u1, eta_d = law.position_law(p, v, eta, pd, vd, ad, np.zeros((1, 1)), prm, 0 * p)
     e1, e1d = p - pd, v - vd
     e_hat = e1d + 2 * e1 + e1  # Eq. 12 with Eq. 7 and 9, no neighbours
     expected = -e1d + (ad - 2 * e1d) - 2 * np.sign(e_hat)
@@ -94,7 +94,7 @@ def test_improved_law_respects_tilt_and_thrust_limits():
     v = RNG.normal(scale=10, size=(3, n))
     eta = np.zeros((3, n))
     z = np.zeros((3, n))
-    _, u1, eta_d = law.position_law(p, v, eta, z, z, z, np.zeros((n, n)), prm)
+    _, u1, eta_d = law.position_law(p, v, eta, z, z, z, np.zeros((n, n)), prm, z)
     tilt = np.arccos(np.cos(eta_d[0]) * np.cos(eta_d[1]))
     assert np.all(tilt <= prm.tilt_max + 1e-9)
     assert np.all(u1 <= prm.thrust_max + 1e-9) and np.all(u1 >= prm.thrust_min - 1e-9)

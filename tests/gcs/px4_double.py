@@ -4,8 +4,9 @@ Just enough PX4 behaviour (FACTS.md) to drive :class:`gcs.sequence.Sequence`: 1 
 PX4's base_mode / custom_mode / system_status, SYS_STATUS with PREARM_CHECK, COMMAND_ACK for
 DO_SET_MODE / ARM / NAV_LAND / SET_MESSAGE_INTERVAL / REQUEST_MESSAGE, HOME_POSITION and
 PARAM_VALUE on request, arming refused in OFFBOARD without setpoints, offboard loss to POSCTL
-after COM_OF_LOSS_T, and a point-mass plant that flies acceleration setpoints exactly. Every
-message goes through real MAVLink 2 bytes both ways.
+after COM_OF_LOSS_T, and a point-mass plant that flies acceleration setpoints exactly and
+position setpoints with PX4's default position and velocity P gains. Every message goes through
+real MAVLink 2 bytes both ways.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ class Px4Double:
         self.p = np.zeros(3)  # NED, own origin at home
         self.v = np.zeros(3)
         self.a = np.zeros(3)
+        self.position_sp: tuple[np.ndarray, np.ndarray] | None = None
         self.last_setpoint = -math.inf
         self.next_beat = 0.0
         self.alive = True  # False: silent both ways (killed)
@@ -71,6 +73,12 @@ class Px4Double:
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.last_setpoint = t
             self.a = np.array([msg.afx, msg.afy, msg.afz])
+            self.position_sp = None
+            if not msg.type_mask & px4.TYPEMASK_POSITION:
+                self.position_sp = (
+                    np.array([msg.x, msg.y, msg.z]),
+                    np.array([msg.vx, msg.vy, msg.vz]),
+                )
             return []
         if kind == "PARAM_REQUEST_READ":
             return [
@@ -123,7 +131,12 @@ class Px4Double:
         out = []
         if self.mode == px4.Px4Mode.OFFBOARD and self.armed and t - self.last_setpoint > 1.0:
             self.mode = px4.Px4Mode.POSCTL  # COM_OF_LOSS_T failsafe
-        if self.armed and self.mode == px4.Px4Mode.OFFBOARD:
+        if self.armed and self.mode == px4.Px4Mode.OFFBOARD and self.position_sp is not None:
+            p_sp, v_ff = self.position_sp  # MPC_XY_P, MPC_XY_VEL_P_ACC
+            a = px4.PARAM_DEFAULTS["MPC_XY_VEL_P_ACC"][1] * (
+                v_ff + px4.PARAM_DEFAULTS["MPC_XY_P"][1] * (p_sp - self.p) - self.v
+            )
+        elif self.armed and self.mode == px4.Px4Mode.OFFBOARD:
             a = self.a
         elif self.armed:  # LAND / POSCTL failsafe: descend at 1 m/s
             a = 4.0 * (np.array([0.0, 0.0, 1.0]) - self.v)

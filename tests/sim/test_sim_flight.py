@@ -15,16 +15,20 @@ import pytest
 
 from gcs import px4
 from gcs.px4 import AckResult, LandedState, Px4Mode
+from sim.disturbances import ErrorModel
 from sim.fleet import Fleet, FleetOptions
 
 NAN3 = np.full(3, np.nan)
 ACCEL_ONLY = px4.TYPEMASK_ACCEL_ONLY  # 2111
 
 
-def _fleet(n: int = 1) -> Fleet:
+def _fleet(n: int = 1, ideal: bool = True) -> Fleet:
+    """``ideal``: the exact vehicle of Eq. 4 (``sim serve --ideal``), for the tests of PX4's
+    logic; else the default PX4 SIH-like airframe and estimate."""
     positions = np.zeros((n, 3))
     positions[:, 0] = 5.0 * np.arange(n)
-    fleet = Fleet(positions, list(range(1, n + 1)), FleetOptions(), time.time())
+    options = FleetOptions().idealised() if ideal else FleetOptions()
+    fleet = Fleet(positions, list(range(1, n + 1)), options, time.time())
     for face in fleet.faces:  # no streams: these tests read the fleet directly, and run faster
         for msgid in list(face._interval):
             face.set_message_interval(0.0, msgid, -1)
@@ -181,17 +185,65 @@ def test_each_vehicle_has_its_own_local_frame_and_home() -> None:
     assert f.tel.lon[2] == pytest.approx(homes[2][1], abs=1e-9)
 
 
-def test_noise_and_wind_are_seeded_and_off_by_default() -> None:
-    def run(seed: int, noise: float, wind: float) -> np.ndarray:
-        options = FleetOptions(seed=seed, noise_m=noise, wind_mps2=wind)
-        f = Fleet(np.zeros((2, 3)), [1, 2], options, time.time())
+def test_estimate_and_wind_are_seeded_and_ideal_has_neither() -> None:
+    def run(seed: int, ideal: bool, wind: float) -> np.ndarray:
+        options = FleetOptions(seed=seed, wind_mps2=wind)
+        f = Fleet(np.zeros((2, 3)), [1, 2], options.idealised() if ideal else options, time.time())
         zs = []
         for _ in range(200):
             f.tick()
             zs.append(f.tel.pos[:, 2].copy())
         return np.array(zs)
 
-    assert np.all(run(0, 0.0, 0.0) == 0.0)  # at rest and noiseless: exactly 0, unlike PX4's EKF
-    a, b, c = run(3, 0.2, 0.5), run(3, 0.2, 0.5), run(4, 0.2, 0.5)
+    assert np.all(run(0, True, 0.0) == 0.0)  # ideal at rest: exactly 0, unlike PX4's EKF
+    a, b, c = run(3, False, 0.5), run(3, False, 0.5), run(4, False, 0.5)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
-    assert np.std(a) == pytest.approx(0.2, rel=0.2)
+    # PX4's z at rest is never 0 (FACTS.md: -0.52..+0.44 m across boots): the estimate's
+    # wandering error is drawn from its stationary distribution at boot.
+    assert np.abs(a).max() > 0.01
+
+
+def test_real_airframe_drag_and_lag_as_px4() -> None:
+    """FACTS.md: after a 1 s +1 m/s^2 pulse PX4 SIH reaches vx 0.59 m/s, then coasts, slowed only
+    by drag (0.59 -> 0.07 m/s in 3 s). The airframe alone: a true estimate, so the position hold
+    before the pulse leaves the vehicle at rest."""
+    f = Fleet(np.zeros((1, 3)), [1], FleetOptions(errors=ErrorModel.ideal()), time.time())
+    _climb(f)
+    v0 = f.x[4, 0]  # ENU north
+    _run(f, 1.0, lambda: _sp(f, ACCEL_ONLY, acc=(1.0, 0.0, 0.0)))
+    v_pulse = f.x[4, 0] - v0
+    assert v_pulse == pytest.approx(0.59, abs=0.08)
+    _run(f, 3.0, lambda: _sp(f, ACCEL_ONLY))
+    assert abs(f.x[4, 0]) < 0.12
+
+
+def test_real_airframe_hovers_at_its_own_thrust_not_mpc_thr_hover() -> None:
+    """SIH hovers at SIH_MASS g / (4 SIH_T_MAX) = 0.49 (measured 0.496 +/- 0.009); PX4's
+    MPC_THR_HOVER is 0.5, so a GCS that trusts it climbs slowly: a bias its law must absorb."""
+    f = _fleet(ideal=False)
+    _climb(f)
+    ap = f.autopilots[0]
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    z0 = f.x[2, 0]
+    _run(f, 5.0, lambda: ap.attitude_target(f.t, 7, q, 0.49))
+    assert abs(f.x[2, 0] - z0) < 0.3
+    _run(f, 5.0, lambda: ap.attitude_target(f.t, 7, q, 0.5))
+    assert f.x[5, 0] > 0.1  # climbing at about (0.5 / 0.49 - 1) g / drag = 0.2 m/s
+
+
+def test_truth_goes_out_as_hil_state_quaternion_at_25_hz() -> None:
+    from pymavlink.dialects.v20 import common as mav
+
+    f = _fleet(2, ideal=False)
+    parser = mav.MAVLink(None)
+    got: list[tuple[float, int, object]] = []
+    for _ in range(100):  # 1 s
+        f.tick()
+        for i, data in f.truth():
+            got.append((f.t, i, parser.parse_char(data)))
+    assert sum(1 for _, i, _ in got if i == 0) == pytest.approx(25, abs=1)
+    msg = got[-1][2]
+    assert msg.get_type() == "HIL_STATE_QUATERNION"
+    # The truth sits on the ground at home; the estimate does not (EKF-like error).
+    assert msg.alt == round(f.faces[1].home[2] * 1e3)
+    assert f.tel.alt[1] != pytest.approx(f.faces[1].home[2], abs=1e-6)
