@@ -39,20 +39,21 @@ class Estimator(_Strict):
     that wanders (a first-order Gauss-Markov bias, sigma and correlation time) plus white noise,
     position and velocity errors independent (PX4's EKF2 velocity is not the derivative of its
     position to within 0.2 m/s). Defaults: fitted to PX4 SITL's LOCAL_POSITION_NED against SIH's
-    ground truth (docs/px4-conformance.md, "Estimator"). Axes are north, east, down."""
+    ground truth (docs/px4-conformance.md, "Estimator"). Axes are north, east, down; roll,
+    pitch, yaw."""
 
     position_sigma_m: Annotated[
         list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
-    ] = Field([0.15, 0.15, 0.27], description="wandering position error, sigma per axis (m)")
-    position_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        4.0, description="correlation time of the position error (s)"
-    )
+    ] = Field([0.13, 0.10, 0.30], description="wandering position error, sigma per axis (m)")
+    position_tau_s: Annotated[
+        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
+    ] = Field([2.0, 2.0, 14.0], description="correlation time of the position error, per axis (s)")
     velocity_sigma_mps: Annotated[
         list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
-    ] = Field([0.22, 0.22, 0.15], description="wandering velocity error, sigma per axis (m/s)")
-    velocity_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        3.5, description="correlation time of the velocity error (s)"
-    )
+    ] = Field([0.22, 0.18, 0.17], description="wandering velocity error, sigma per axis (m/s)")
+    velocity_tau_s: Annotated[
+        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
+    ] = Field([1.8, 1.8, 7.0], description="correlation time of the velocity error, per axis (s)")
     white_position_m: Annotated[float, Field(ge=0, le=100)] = Field(
         0.002, description="white noise on each reported position (m)"
     )
@@ -61,10 +62,22 @@ class Estimator(_Strict):
     )
     attitude_sigma_rad: Annotated[
         list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=3, max_length=3)
-    ] = Field([0.013, 0.013, 0.03], description="wandering roll, pitch, yaw error, sigma (rad)")
-    attitude_tau_s: Annotated[float, Field(gt=0, le=3600)] = Field(
-        5.0, description="correlation time of the attitude error (s)"
+    ] = Field(
+        [0.016, 0.016, 0.08],
+        description="wandering roll, pitch, yaw error, sigma (rad); the vehicle holds its "
+        "estimated attitude, so its true attitude is off by as much",
     )
+    attitude_bias_rad: Annotated[
+        list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=3, max_length=3)
+    ] = Field(
+        [0.014, 0.014, 0.09],
+        description="constant part of the attitude error, drawn per vehicle at boot, sigma "
+        "(rad): PX4 SIH's ATTITUDE sits 0.5-1.5 deg (roll, pitch) and 2-12 deg (yaw) off the "
+        "truth on average over a flight",
+    )
+    attitude_tau_s: Annotated[
+        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
+    ] = Field([3.0, 3.0, 30.0], description="correlation time of the attitude error, per axis (s)")
 
 
 class VehicleModel(_Strict):
@@ -130,12 +143,12 @@ class ImprovedGains(_Strict):
         True, description="divide the position part by 1 + k1 + d_i (see position_bandwidth)"
     )
     velocity_blend_radps: Annotated[float, Field(ge=0, le=100)] = Field(
-        2.0,
+        6.0,
         description="k_b: below this frequency the law's velocity is the derivative of the "
         "reported position, above it the reported velocity (0: the reported velocity)",
     )
     disturbance_bandwidth_radps: Annotated[float, Field(ge=0, le=100)] = Field(
-        1.0,
+        2.0,
         description="L: bandwidth of the disturbance observer (drag, wind, thrust error) "
         "whose estimate the law subtracts (0: none)",
     )

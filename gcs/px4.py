@@ -231,9 +231,11 @@ PARAM_DEFAULTS: dict[str, tuple[int, float]] = {
     "MPC_LAND_CRWL": (MAV_PARAM_TYPE_REAL32, 0.3),
     "MPC_LAND_ALT3": (MAV_PARAM_TYPE_REAL32, 1.0),
     "MPC_SPOOLUP_TIME": (MAV_PARAM_TYPE_REAL32, 1.0),
-    # Multicopter attitude control (mc_att_control_params.c): P on the angle error (1/s).
-    "MC_ROLL_P": (MAV_PARAM_TYPE_REAL32, 6.5),
-    "MC_PITCH_P": (MAV_PARAM_TYPE_REAL32, 6.5),
+    # Multicopter attitude control (mc_att_control_params.c): P on the angle error (1/s); 4.0
+    # since PX4-Autopilot PR #24968 (June 2025, before the captured v1.17 build), 6.5 before.
+    # The captured acceleration response fits this: lag 0.20 s (docs/px4-conformance.md).
+    "MC_ROLL_P": (MAV_PARAM_TYPE_REAL32, 4.0),
+    "MC_PITCH_P": (MAV_PARAM_TYPE_REAL32, 4.0),
 }
 
 

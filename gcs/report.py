@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections import deque
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,6 +22,9 @@ from gcs.fleet import Fleet
 from gcs.sequence import Phase, Tick
 
 AFTER_S = 10.0
+# The settled error: the mean error vector over the formation's last second, so that one sample
+# of the estimate's 0.1 m wander does not decide it (final_pos_err_m is that last sample).
+FINAL_WINDOW_S = 1.0
 
 
 class Recorder:
@@ -36,6 +40,7 @@ class Recorder:
         self.sq_after = np.zeros(n)
         self.count_after = np.zeros(n)
         self.final = np.full(n, math.nan)
+        self._last: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
         self.error = np.full(n, math.nan)
         self.ticks_sent = np.zeros(n, dtype=int)
         self.jitter_ms: list[float] = []
@@ -73,6 +78,10 @@ class Recorder:
                 self.sq_after += e2
                 self.count_after += ok
             self.final = np.where(ok, err, self.final)
+            assert tick.target is not None
+            self._last.append((tick.formation_t, tick.p - tick.target, ok))
+            while self._last and self._last[0][0] < tick.formation_t - FINAL_WINDOW_S:
+                self._last.popleft()
         if self._csv is None or self._csv_file is None:
             return
         row: list[object] = [f"{tick.now:.4f}", tick.phase.value, _fmt(tick.formation_t)]
@@ -86,8 +95,19 @@ class Recorder:
             self._last_flush = tick.now
             self._csv_file.flush()
 
+    def settled(self) -> np.ndarray:
+        """(N,) norm of each vehicle's mean error vector over the last FINAL_WINDOW_S."""
+        total = np.zeros((3, self.fleet.n))
+        count = np.zeros(self.fleet.n)
+        for _, e, ok in self._last:
+            total += np.where(ok, np.nan_to_num(e), 0.0)
+            count += ok
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count > 0, np.linalg.norm(total / count, axis=0), np.nan)
+
     def summary(self) -> dict[str, Any]:
         """The JSON report."""
+        settled = self.settled()
         vehicles = []
         for k, vehicle in enumerate(self.fleet.slots):
             vehicles.append(
@@ -97,6 +117,7 @@ class Recorder:
                     "pos_rmse_m": _rmse(self.sq[k], self.count[k]),
                     "pos_rmse_after_10s_m": _rmse(self.sq_after[k], self.count_after[k]),
                     "final_pos_err_m": _num(self.final[k]),
+                    "final_mean_pos_err_m": _num(settled[k]),
                     "ticks_sent": int(self.ticks_sent[k]),
                     "stale_events": vehicle.stale_events if vehicle is not None else 0,
                 }
@@ -160,8 +181,8 @@ def report_table(report: dict[str, Any]) -> Table:
         title=f"{report['mission']} ({report['command']}, {report['rate_hz']:g} Hz): "
         f"{report.get('outcome', '?')}; tick jitter p50 {jit['p50']:.1f} / p99 {jit['p99']:.1f} ms"
     )
-    keys = ["pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m"]
-    heads = ["RMSE m", "RMSE after 10 s m", "final error m"]
+    keys = ["pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m", "final_mean_pos_err_m"]
+    heads = ["RMSE m", "RMSE after 10 s m", "final error m", "last 1 s mean m"]
     study = "study" in report
     if study:
         keys.insert(1, "study_pos_rmse_m")

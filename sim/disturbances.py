@@ -37,11 +37,12 @@ class ErrorModel(NamedTuple):
     """Sigmas (3,) and correlation times of the wandering errors; white-noise sigmas."""
 
     position_sigma: np.ndarray
-    position_tau: float
+    position_tau: np.ndarray
     velocity_sigma: np.ndarray
-    velocity_tau: float
+    velocity_tau: np.ndarray
     attitude_sigma: np.ndarray
-    attitude_tau: float
+    attitude_tau: np.ndarray
+    attitude_bias: np.ndarray
     white_position: float
     white_velocity: float
 
@@ -49,11 +50,12 @@ class ErrorModel(NamedTuple):
     def from_mission(cls, e: Estimator) -> ErrorModel:
         return cls(
             np.array(e.position_sigma_m, dtype=float),
-            e.position_tau_s,
+            np.array(e.position_tau_s, dtype=float),
             np.array(e.velocity_sigma_mps, dtype=float),
-            e.velocity_tau_s,
+            np.array(e.velocity_tau_s, dtype=float),
             np.array(e.attitude_sigma_rad, dtype=float),
-            e.attitude_tau_s,
+            np.array(e.attitude_tau_s, dtype=float),
+            np.array(e.attitude_bias_rad, dtype=float),
             e.white_position_m,
             e.white_velocity_mps,
         )
@@ -66,12 +68,17 @@ class ErrorModel(NamedTuple):
     @classmethod
     def ideal(cls) -> ErrorModel:
         """No error at all: the estimate is the truth (``sim serve --ideal``)."""
-        return cls(np.zeros(3), 1.0, np.zeros(3), 1.0, np.zeros(3), 1.0, 0.0, 0.0)
+        ones = np.ones(3)
+        zeros = np.zeros(3)
+        return cls(zeros, ones, zeros, ones, zeros, ones, zeros, 0.0, 0.0)
 
     def white_only(self) -> ErrorModel:
         """Only this model's white noise (``--ideal --noise``: the old white sensor noise)."""
         return self._replace(
-            position_sigma=np.zeros(3), velocity_sigma=np.zeros(3), attitude_sigma=np.zeros(3)
+            position_sigma=np.zeros(3),
+            velocity_sigma=np.zeros(3),
+            attitude_sigma=np.zeros(3),
+            attitude_bias=np.zeros(3),
         )
 
     @property
@@ -80,6 +87,7 @@ class ErrorModel(NamedTuple):
             self.position_sigma.any()
             or self.velocity_sigma.any()
             or self.attitude_sigma.any()
+            or self.attitude_bias.any()
             or self.white_position
             or self.white_velocity
         )
@@ -114,6 +122,7 @@ class EstimateErrors:
         )
         self._bias = [rng.normal(size=(n, 3)) * sigma for sigma in self._sigmas]
         self._smooth = [b.copy() for b in self._bias]
+        self._attitude_bias = rng.normal(size=(n, 3)) * m.attitude_bias
         for k, tau in enumerate(self._taus):  # stationary: the smoothed error's own sigma
             self._smooth[k] *= np.sqrt(tau / (tau + SMOOTHING_S))
         self.current = self._with_white()
@@ -136,7 +145,7 @@ class EstimateErrors:
             pos = pos + self._rng.normal(0.0, m.white_position, pos.shape)
         if m.white_velocity > 0:
             vel = vel + self._rng.normal(0.0, m.white_velocity, vel.shape)
-        return Errors(pos, vel, att.copy())
+        return Errors(pos, vel, att + self._attitude_bias)
 
 
 def gauss_markov_step(

@@ -25,6 +25,7 @@ of Eq. 4 that earlier versions flew, for teaching and debugging.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -59,13 +60,20 @@ class FleetOptions:
     inner: InnerLoop = field(default_factory=px4_loop)  # the vehicles' attitude loop
     airframe: Airframe = field(default_factory=real_airframe)
     errors: ErrorModel = field(default_factory=ErrorModel.px4)  # the estimate's errors
+    command_delay_s: float = 0.0  # from the attitude / thrust setpoint to the rotors (s)
 
     def idealised(self) -> FleetOptions:
         """The same options on the ideal vehicle: Eq. 4 without drag, damping or thrust lag,
         the fast attitude loop, the truth as the estimate (``sim serve --ideal``)."""
         af = self.airframe
         paper = Airframe(af.m, af.l, af.g, af.ix, af.iy, af.iz, af.jr)
-        return replace(self, airframe=paper, inner=ideal_loop(), errors=ErrorModel.ideal())
+        return replace(
+            self,
+            airframe=paper,
+            inner=ideal_loop(),
+            errors=ErrorModel.ideal(),
+            command_delay_s=0.0,
+        )
 
 
 class Fleet:
@@ -93,6 +101,8 @@ class Fleet:
         self.ref = new_reference(self.x[6:9].copy())
         self.eta_cmd = self.x[6:9].copy()
         self.u1 = np.zeros(n)  # commanded collective thrust (N)
+        delay = round(options.command_delay_s / options.control_dt)
+        self._pipeline: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=delay + 1)
         self.thrust = np.zeros(n)  # the thrust the rotors give, lagging u1 (N)
         self.vel_int = np.zeros((3, n))
         self.contact = np.ones(n, dtype=bool)
@@ -257,12 +267,21 @@ class Fleet:
             eta = np.where(att, eta_att, eta)
             u1 = np.where(att, thrust_sp / hover * af.m * af.g, u1)
             thrust_norm = np.where(att, thrust_sp, thrust_norm)
+        # PX4 holds its estimated attitude: the true one is off by the estimate's error.
+        error = tel_error_enu(tel, self.x)
+        eta = eta - error.T
         idle = kind == DemandKind.IDLE
         level = np.stack([np.zeros(self.n), np.zeros(self.n), self.x[8]])
-        self.eta_cmd = np.where(idle, level, eta)
-        self.u1 = np.where(idle, 0.0, u1)
+        # What the rotors get lags the controller by the command delay (PX4's pipeline).
+        self._pipeline.append((np.where(idle, level, eta), np.where(idle, 0.0, u1)))
+        self.eta_cmd, self.u1 = self._pipeline[0]
         thrust_norm = np.where(idle, 0.0, thrust_norm)
         q_target = frames.euler_to_quaternion(frames.euler_enu_ned(self.eta_cmd.T))
         for i, face in enumerate(self.faces):
             face.target_q = q_target[i]
             face.target_thrust = float(thrust_norm[i])
+
+
+def tel_error_enu(tel: Telemetry, x: np.ndarray) -> np.ndarray:
+    """(N, 3) estimated minus true Euler angles, ENU / FLU, wrapped."""
+    return frames.wrap_pi(frames.euler_enu_ned(tel.euler) - x[6:9].T)

@@ -10,12 +10,12 @@ Two loops, both Eqs. 24-36 (:mod:`sim.attitude`):
   angles; for ``improved``, ``[control.improved]``'s bandwidth, damping and boundary layer on a
   command filter. The study's default.
 * ``px4``: what a PX4 autopilot's attitude controller amounts to for the position law, and what
-  the emulator's vehicles fly: PX4's attitude loop is a P of MC_ROLL_P = 6.5 /s on the angle
+  the emulator's vehicles fly: PX4's attitude loop is a P of MC_ROLL_P = 4 /s on the angle
   error into a rate loop, with no feed-forward of the setpoint's rate, so the tilt follows its
-  setpoint with a lag of 1 / MC_ROLL_P = 0.15 s. Here the desired angles go through a critically
+  setpoint with a lag of 1 / MC_ROLL_P = 0.25 s. Here the desired angles go through a critically
   damped command filter of that lag (2 / omega = 1 / MC_ROLL_P) and Eqs. 24-36 at 20 rad/s track
-  the filter; with the rotors' 0.05 s (SIH_T_TAU) the acceleration lags its setpoint by about
-  0.2 s, as PX4's does (docs/px4-conformance.md, "Response").
+  the filter; with the rotors' 0.05 s (SIH_T_TAU) the acceleration follows its setpoint as PX4
+  SIH's does: fitted gain, lag and drag within 10 % (docs/px4-conformance.md, "Response").
 * ``ideal``: the idealised loop of earlier versions (20 rad/s on a 25 rad/s filter, about 0.1 s
   of lag), flown by ``sim serve --ideal``.
 
@@ -46,7 +46,7 @@ FILTER = 1
 
 PX4_BANDWIDTH_RADPS = 20.0
 IDEAL_REFERENCE_RADPS = 25.0
-# PX4's attitude P gain (MC_ROLL_P = MC_PITCH_P = 6.5): the tilt's lag is its inverse.
+# PX4's attitude P gain (MC_ROLL_P = MC_PITCH_P): the tilt's lag is its inverse.
 PX4_REFERENCE_RADPS = 2.0 * px4.PARAM_DEFAULTS["MC_ROLL_P"][1]
 
 

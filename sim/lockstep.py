@@ -25,11 +25,13 @@ from sim.dynamics import Airframe, rk4_step, thrust_lag
 from sim.inner import InnerLoop, reference_step
 
 # Rows of the per-sample disturbance array: position error, velocity error (both ENU, added to
-# what the law sees), gust acceleration (ENU, held until the next sample).
+# what the law sees), gust acceleration (ENU), attitude error (ENU / FLU angles: the vehicle
+# holds its estimated attitude, so its true one is off by this), each held until the next sample.
 POSITION_ERROR = slice(0, 3)
 VELOCITY_ERROR = slice(3, 6)
 GUST = slice(6, 9)
-DISTURBANCE_ROWS = 9
+ATTITUDE_ERROR = slice(9, 12)
+DISTURBANCE_ROWS = 12
 
 
 class Trace(NamedTuple):
@@ -106,6 +108,7 @@ def advance(
     omega_r = np.zeros(n)
     gust = np.zeros((3, n))
     p_error = np.zeros((3, n))
+    att_error = np.zeros((3, n))
     u = np.zeros((4, n))
     lag = thrust_lag(af, dt)
     j = 0
@@ -120,6 +123,7 @@ def advance(
                 p_error = np.ascontiguousarray(disturbance[j, POSITION_ERROR])
                 v_seen = v + disturbance[j, VELOCITY_ERROR]
                 gust = np.ascontiguousarray(disturbance[j, GUST])
+                att_error = np.ascontiguousarray(disturbance[j, ATTITUDE_ERROR])
                 j += 1
             acc, u1, eta_d, pd, _, _, obs = formation_step(
                 setup, t, p + p_error, v_seen, eta, active, obs, a_prev, law_every * dt
@@ -129,7 +133,7 @@ def advance(
             held[1:4] = eta_d
         else:
             pd, _, _ = desired_states(setup, t)
-        eta_d = np.ascontiguousarray(held[1:4])
+        eta_d = np.ascontiguousarray(held[1:4]) - att_error
         if k == 0:
             ref[0] = eta_d  # at rest on the first command: no derivative kick
             thrust[:] = held[0]

@@ -13,6 +13,7 @@ import numpy as np
 from gcs import frames, topology
 from gcs.formation import setup_from_mission
 from gcs.mission import Mission
+from gcs.report import FINAL_WINDOW_S
 from sim import inner, lockstep, metrics
 from sim.disturbances import ErrorModel, EstimateErrors, Gusts
 from sim.dynamics import airframe, initial_state
@@ -58,6 +59,8 @@ class RunResult:
         after10 = metrics.rmse(self.pos_err, t >= 10.0)
         seen10 = metrics.rmse(self.seen_err, t >= 10.0)
         seen_final = np.linalg.norm(self.seen_err[-1], axis=0)
+        last = t >= t[-1] - FINAL_WINDOW_S
+        seen_settled = np.linalg.norm(self.seen_err[last].mean(axis=0), axis=0)
         final = np.linalg.norm(self.pos_err[-1], axis=0)
         settle_p = metrics.settling_times(t, self.pos_err, metrics.POSITION_BAND_M)
         settle_a = metrics.settling_times(t, self.att_err, metrics.ATTITUDE_BAND_RAD)
@@ -74,6 +77,7 @@ class RunResult:
                     "pos_rmse_after_10s_m": _num(after10[i]),
                     "seen_pos_rmse_after_10s_m": _num(seen10[i]),
                     "final_seen_pos_err_m": _num(seen_final[i]),
+                    "final_mean_seen_pos_err_m": _num(seen_settled[i]),
                     "att_rmse_after_10s_rad": _num(metrics.rmse(self.att_err, t >= 10.0)[i]),
                     "final_pos_err_m": _num(final[i]),
                     "settling_s": {ax: _num(settle[a, i]) for a, ax in enumerate(metrics.AXES)},
@@ -212,6 +216,10 @@ def _disturbances(
             out[j, lockstep.POSITION_ERROR] = frames.enu_ned(e.position).T
             out[j, lockstep.VELOCITY_ERROR] = frames.enu_ned(e.velocity).T
             out[j, lockstep.GUST] = gusts.step(period)
+            level = np.zeros_like(e.attitude)
+            out[j, lockstep.ATTITUDE_ERROR] = frames.wrap_pi(
+                frames.euler_enu_ned(e.attitude) - frames.euler_enu_ned(level)
+            ).T
         return out
 
     return draw

@@ -1,0 +1,74 @@
+"""Closed-loop conformance: each captured flight against PX4 SITL flown again against the emulator.
+
+``../shared/px4/flights`` holds seven flights of the ground station at commit 0380234 against
+PX4 SITL x4 (SIH). Each is flown again here, over real UDP, against the (PX4-like by default)
+emulator with the same mission, law and command, the law configured as it was then
+(tests/fixtures/px4/flights/missions). The figures are computed from both sides' ticks.csv by
+the same code (sim.fit.flight_metrics) and compared as fleet means (the mean over the four
+vehicles): RMSE after 10 s and the mean and RMS of the commanded acceleration's norm within
+25 % of PX4's. Final errors are one sample each of a process that wanders by as much as it is
+large (docs/px4-conformance.md, "Flights"): they are compared in the table, not asserted.
+
+``python -m pytest tests/gcs/test_gcs_px4_flights.py -s`` prints the table of
+docs/px4-conformance.md.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from e2e_harness import ROOT, flight_budget, station_for
+
+from gcs.mission import load_mission
+from sim import fit
+
+pytestmark = pytest.mark.slow
+
+MISSIONS = ROOT / "tests" / "fixtures" / "px4" / "flights" / "missions"
+# folder -> (mission file, law, command), as ../shared/px4/flights/README.md lists them.
+FLIGHTS = {
+    "tetra-paper-accel": ("tetrahedron", "paper", "acceleration"),
+    "tetra-improved-accel": ("tetrahedron", "improved", "acceleration"),
+    "tetra-improved-attitude": ("tetrahedron", "improved", "attitude"),
+    "tetra-improved-velocity": ("tetrahedron", "improved", "velocity"),
+    "tetra-paper-velocity": ("tetrahedron", "paper", "velocity"),
+    "hover-improved-accel": ("tetra-hover", "improved", "acceleration"),
+    "line-improved-accel": ("tetra-line", "improved", "acceleration"),
+}
+FIGURES = ("rmse_after_10s_m", "final_err_m", "acc_norm_mean", "acc_norm_rms")
+ASSERTED = ("rmse_after_10s_m", "acc_norm_mean", "acc_norm_rms")
+
+
+def fleet_means(metrics: list[fit.VehicleMetrics]) -> dict[str, float]:
+    return {k: float(np.mean([getattr(m, k) for m in metrics])) for k in FIGURES}
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("folder", list(FLIGHTS))
+async def test_captured_flight_flown_again_matches_px4(
+    emulator: Callable[..., Any], tmp_path: Path, folder: str
+) -> None:
+    name, law, command = FLIGHTS[folder]
+    path = MISSIONS / f"{name}.toml"
+    mission = load_mission(path).with_law(law)
+    emu = await emulator(mission, path)
+    station = station_for(mission, emu, tmp_path, command)
+    report = await asyncio.wait_for(station.run(), flight_budget(mission))
+    assert report["outcome"] == "ok", report["failure"]
+    ours = fleet_means(fit.flight_metrics(fit.read_ticks(tmp_path / "ticks.csv")))
+    ticks = fit.load_flight(folder).ticks
+    assert ticks is not None
+    theirs = fleet_means(fit.flight_metrics(ticks))
+    print(
+        f"\n| `{folder}` | "
+        + " | ".join(f"{theirs[k]:.2f} / {ours[k]:.2f}" for k in FIGURES)
+        + " |"
+    )
+    for key in ASSERTED:
+        assert ours[key] == pytest.approx(theirs[key], rel=0.25), (key, ours, theirs)
