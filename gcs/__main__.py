@@ -31,7 +31,6 @@ from gcs.urls import LinkError, parse_url
 
 DEFAULT_DEMO_MISSION = missions_dir() / "cube.toml"
 EMULATOR_START_S = 600.0  # a cold numba cache on a slow machine; a warm start takes ~2 s
-DEMO_STUDY_LOOP: Literal["px4"] = "px4"  # the emulator's attitude loop (sim.inner.px4_loop)
 READY = re.compile(rb"sim serve: \d+ vehicles")  # the emulator's banner once it serves
 LAWS = ("paper", "literal", "improved")
 
@@ -243,18 +242,24 @@ async def _demo(
         sim_log.close()
 
 
-def _beside_the_study(report: dict[str, Any], mission: Mission, console: Console) -> None:
+def _beside_the_study(
+    report: dict[str, Any], mission: Mission, ideal: bool, console: Console
+) -> None:
     """Each vehicle's positional RMSE in the offline study of the same mission, law and
-    adjacency, its vehicles on the emulator's attitude loop (docs/study.md, "The attitude
-    loop"), added to the report beside the flight's."""
+    adjacency under what the emulator's vehicles meet (docs/study.md, "What flight sees"): the
+    ``px4`` conditions, the error as the vehicles' estimates report it, as the flight measures
+    it; with ``--sim-arg=--ideal``, the idealised vehicle's attitude loop and the truth. Added
+    to the report beside the flight's."""
     from sim import study
 
-    console.print(f"the offline study of the same mission (attitude loop {DEMO_STUDY_LOOP}) ...")
-    run = study.run(mission, attitude_loop=DEMO_STUDY_LOOP)
+    conditions = "paper" if ideal else "px4"
+    console.print(f"the offline study of the same mission ({conditions} conditions) ...")
+    run = study.run(mission, attitude_loop="ideal" if ideal else None, conditions=conditions)
+    key = "pos_rmse_m" if ideal else "seen_pos_rmse_m"
     for vehicle, uav in zip(report["vehicles"], run.summary()["uavs"], strict=True):
-        vehicle["study_pos_rmse_m"] = uav["pos_rmse_m"]
+        vehicle["study_pos_rmse_m"] = uav[key]
     report["study"] = {
-        "attitude_loop": DEMO_STUDY_LOOP,
+        "conditions": conditions,
         "law": mission.control.law,
         "adjacency": mission.graph.adjacency,
     }
@@ -286,7 +291,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # study starts it: no discovery order) compares with the study.
         comparable = report["outcome"] == "ok" and not report["released"]
         if demo and not args.no_study and comparable and mission.gcs.assign != "discovery":
-            _beside_the_study(report, mission, console)
+            _beside_the_study(report, mission, "--ideal" in args.sim_arg, console)
             (options.log_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
     except (MissionError, LinkError, UsageError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -75,6 +75,12 @@ class Estimator(_Strict):
         "(rad): PX4 SIH's ATTITUDE sits 0.5-1.5 deg (roll, pitch) and 2-12 deg (yaw) off the "
         "truth on average over a flight",
     )
+    attitude_offset_rad: Vec3 = Field(
+        [0.002, 0.012, 0.03],
+        description="the attitude error every vehicle shares (rad): over the 28 vehicle-flights "
+        "captured, PX4 SIH's ATTITUDE is 0.1 deg (roll), 0.7 deg (pitch), 1.7 deg (yaw) off "
+        "the truth on average",
+    )
     attitude_tau_s: Annotated[
         list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
     ] = Field([3.0, 3.0, 30.0], description="correlation time of the attitude error, per axis (s)")
@@ -187,7 +193,9 @@ class Control(_Strict):
     """The law and its gains (Section 5: all k = 2 but the attitude switching gains 0.001)."""
 
     law: Literal["paper", "literal", "improved"] = Field(
-        "paper", description="which reading of the law (docs/laws.md)"
+        "improved",
+        description="which reading of the law (docs/laws.md); improved flies real PX4 best, "
+        "paper is the paper's as its proof reads it",
     )
     desired_yaw_rad: float = Field(0.7854, description="constant desired yaw psi_d (rad, ENU)")
     k1: PositiveVec3 = Field([2.0, 2.0, 2.0], description="k_x1, k_y1, k_z1 (Eq. 9)")

@@ -16,6 +16,7 @@ from gcs.bundled import missions_dir
 from gcs.mission import Mission, MissionError, load_mission
 from sim import serve
 from sim.inner import ATTITUDE_LOOPS
+from sim.study import CONDITIONS
 
 
 def _missions(names: list[str]) -> list[Path]:
@@ -77,11 +78,28 @@ def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="another study's JSON: print this study's positional RMSE over it, run by run",
     )
     p.add_argument(
+        "--conditions",
+        choices=CONDITIONS,
+        default="paper",
+        help="paper (default): the paper's model as printed; px4: what a flight against PX4 "
+        "SITL meets, the mission's [vehicle] drag and thrust lag, its [vehicle.estimator] "
+        "errors in what the law sees, PX4's attitude loop, the law at 50 Hz (docs/study.md)",
+    )
+    p.add_argument(
+        "--wind",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="gusts: sigma of an external acceleration (m/s^2, 2 s correlation); default 0",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the estimate errors and gusts")
+    p.add_argument(
         "--attitude-loop",
         choices=ATTITUDE_LOOPS,
-        default="mission",
-        help="the vehicles' attitude loop: the law's own (default, the paper's gains for paper / "
-        "literal) or PX4-like, what the emulator and PX4 fly (docs/study.md)",
+        default=None,
+        help="the vehicles' attitude loop: mission, the law's own (the paper's gains for paper / "
+        "literal); px4, what the emulator and PX4 fly; ideal, sim serve --ideal's (default: "
+        "mission under --conditions paper, px4 under px4; docs/study.md)",
     )
 
 
@@ -98,6 +116,9 @@ def study(args: argparse.Namespace, console: Console) -> int:
 
     if args.duration is not None and args.duration <= 0:
         console.print("[red]--duration: expected a positive number of seconds")
+        return 2
+    if not args.wind >= 0:
+        console.print("[red]--wind: expected a gust sigma >= 0 (m/s^2)")
         return 2
     if args.control_rate is not None and args.control_rate <= 0:
         console.print("[red]--control-rate: expected a positive rate in Hz")
@@ -137,12 +158,16 @@ def study(args: argparse.Namespace, console: Console) -> int:
                     lambda k: progress.advance(task, k),
                     args.attitude_loop,
                     args.control_rate,
+                    args.conditions,
+                    args.wind,
+                    args.seed,
                 )
             )
     summaries = [r.summary() for r in results]
     tables.table6(summaries, console)
     tables.settling(summaries, console)
     tables.axis_statistics(summaries, console)
+    tables.as_seen(summaries, console)
     tables.divergences(summaries, console)
     if args.compare is not None:
         tables.comparison(summaries, other, str(args.compare), console)

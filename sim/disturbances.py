@@ -43,6 +43,7 @@ class ErrorModel(NamedTuple):
     attitude_sigma: np.ndarray
     attitude_tau: np.ndarray
     attitude_bias: np.ndarray
+    attitude_offset: np.ndarray
     white_position: float
     white_velocity: float
 
@@ -56,6 +57,7 @@ class ErrorModel(NamedTuple):
             np.array(e.attitude_sigma_rad, dtype=float),
             np.array(e.attitude_tau_s, dtype=float),
             np.array(e.attitude_bias_rad, dtype=float),
+            np.array(e.attitude_offset_rad, dtype=float),
             e.white_position_m,
             e.white_velocity_mps,
         )
@@ -70,7 +72,7 @@ class ErrorModel(NamedTuple):
         """No error at all: the estimate is the truth (``sim serve --ideal``)."""
         ones = np.ones(3)
         zeros = np.zeros(3)
-        return cls(zeros, ones, zeros, ones, zeros, ones, zeros, 0.0, 0.0)
+        return cls(zeros, ones, zeros, ones, zeros, ones, zeros, zeros, 0.0, 0.0)
 
     def white_only(self) -> ErrorModel:
         """Only this model's white noise (``--ideal --noise``: the old white sensor noise)."""
@@ -79,6 +81,7 @@ class ErrorModel(NamedTuple):
             velocity_sigma=np.zeros(3),
             attitude_sigma=np.zeros(3),
             attitude_bias=np.zeros(3),
+            attitude_offset=np.zeros(3),
         )
 
     @property
@@ -88,6 +91,7 @@ class ErrorModel(NamedTuple):
             or self.velocity_sigma.any()
             or self.attitude_sigma.any()
             or self.attitude_bias.any()
+            or self.attitude_offset.any()
             or self.white_position
             or self.white_velocity
         )
@@ -122,7 +126,7 @@ class EstimateErrors:
         )
         self._bias = [rng.normal(size=(n, 3)) * sigma for sigma in self._sigmas]
         self._smooth = [b.copy() for b in self._bias]
-        self._attitude_bias = rng.normal(size=(n, 3)) * m.attitude_bias
+        self._attitude_bias = rng.normal(size=(n, 3)) * m.attitude_bias + m.attitude_offset
         for k, tau in enumerate(self._taus):  # stationary: the smoothed error's own sigma
             self._smooth[k] *= np.sqrt(tau / (tau + SMOOTHING_S))
         self.current = self._with_white()

@@ -58,6 +58,7 @@ class RunResult:
         att_rmse = metrics.rmse(self.att_err)
         after10 = metrics.rmse(self.pos_err, t >= 10.0)
         seen10 = metrics.rmse(self.seen_err, t >= 10.0)
+        seen_rmse = metrics.rmse(self.seen_err)
         seen_final = np.linalg.norm(self.seen_err[-1], axis=0)
         last = t >= t[-1] - FINAL_WINDOW_S
         seen_settled = np.linalg.norm(self.seen_err[last].mean(axis=0), axis=0)
@@ -74,6 +75,7 @@ class RunResult:
                     "id": vid,
                     "pos_rmse_m": _num(pos_rmse[i]),
                     "att_rmse_rad": _num(att_rmse[i]),
+                    "seen_pos_rmse_m": _num(seen_rmse[i]),
                     "pos_rmse_after_10s_m": _num(after10[i]),
                     "seen_pos_rmse_after_10s_m": _num(seen10[i]),
                     "final_seen_pos_err_m": _num(seen_final[i]),

@@ -68,6 +68,38 @@ def settling(summaries: list[dict[str, Any]], console: Console) -> None:
     console.print(table)
 
 
+def as_seen(summaries: list[dict[str, Any]], console: Console) -> None:
+    """Runs under flight conditions: per-UAV error as the vehicles' estimates report it (what a
+    ground station measures and its bars are about) beside the true one."""
+    runs = [s for s in summaries if s.get("conditions", "paper") != "paper"]
+    if not runs:
+        return
+    table = Table(
+        title="What flight sees (--conditions px4): position error as the estimate reports it, "
+        "and the truth's"
+    )
+    for col in (
+        "run",
+        "UAV",
+        "RMSE after 10 s (m)",
+        "last 1 s mean (m)",
+        "true RMSE after 10 s (m)",
+    ):
+        table.add_column(col, justify="right" if col != "run" else "left")
+    for s in runs:
+        for i, u in enumerate(s["uavs"]):
+            label = f"{s['mission']}/{s['adjacency']}/{s['law']}" if i == 0 else ""
+            table.add_row(
+                label,
+                str(u["id"]),
+                _f(u["seen_pos_rmse_after_10s_m"], 3),
+                _f(u["final_mean_seen_pos_err_m"], 3),
+                _f(u["pos_rmse_after_10s_m"], 3),
+            )
+        table.add_section()
+    console.print(table)
+
+
 def axis_statistics(summaries: list[dict[str, Any]], console: Console) -> None:
     """Mean error, MSE and MAE per axis over all UAVs (Table 8's metrics)."""
     table = Table(title="Table 8 metrics — mean / MSE / MAE per axis over all UAVs and samples")

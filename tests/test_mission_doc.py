@@ -89,7 +89,7 @@ def test_rows_carry_type_unit_default_and_meaning() -> None:
         "| R: an edge carries information while in range |" in doc
     )
     assert "| `mass_kg` | float > 0 | kg | `0.5` | m, vehicle mass |" in doc
-    assert '| `law` | one of `"paper"`, `"literal"`, `"improved"` |  | `"paper"` |' in doc
+    assert '| `law` | one of `"paper"`, `"literal"`, `"improved"` |  | `"improved"` |' in doc
     assert "| `max_tilt_deg` | float > 0, < 90 | deg | `35.0` |" in doc
     assert "| `sysids` | array of (integer >= 1, <= 254), or absent |  | absent |" in doc
     # A '|' inside a meaning is escaped, so the table keeps its columns.

@@ -212,6 +212,7 @@ def test_shipped_mission_flies_the_papers_helix(name: str) -> None:
     target = mission.target
     assert target.type == "helix"
     assert target.pack() == pytest.approx([0.0, 0.0, 20.0, 0.1, 0.0, 4.0, 0.2])
-    assert mission.control.law == "paper"
+    # The law that flies PX4 best (README); the paper's own is one override away (--law paper).
+    assert mission.control.law == "improved"
     assert mission.run.duration_s == 25.0
     assert mission.run.step_s == 0.001

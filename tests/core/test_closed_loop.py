@@ -58,7 +58,8 @@ def test_paper_law_chatters_where_improved_does_not():
 
 
 def _with_reading(name, adjacency, key, value):
-    m = load_mission(f"missions/{name}.toml").with_adjacency(adjacency).with_duration(50.0)
+    m = load_mission(f"missions/{name}.toml").with_law("paper")
+    m = m.with_adjacency(adjacency).with_duration(50.0)
     readings = m.control.readings.model_copy(update={key: value})
     return study.run(
         m.model_copy(update={"control": m.control.model_copy(update={"readings": readings})})
@@ -113,11 +114,24 @@ def test_law_sampled_at_50hz_moves_the_rmse_by_under_2_percent(law):
     assert np.any(ratio != 1.0)
 
 
-def test_px4_attitude_loop_shortens_the_paper_laws_transient():
-    """Same position law, a PX4-like 20 rad/s attitude loop instead of the paper's double pole at
-    -1: the vehicles that start farthest off lose less ground (docs/study.md, "The attitude
-    loop"), none does much worse; for the improved law (25 vs 20 rad/s) it barely matters."""
-    ratio = _pos_rmse("cube", "paper", attitude_loop="px4") / _pos_rmse("cube", "paper")
+def test_fast_attitude_loop_shortens_the_paper_laws_transient():
+    """Same position law, the idealised 20 rad/s attitude loop (``sim serve --ideal``'s) instead
+    of the paper's double pole at -1: the vehicles that start farthest off lose less ground
+    (docs/study.md, "The attitude loop"), none does much worse; for the improved law (25 vs
+    20 rad/s) it barely matters."""
+    ratio = _pos_rmse("cube", "paper", attitude_loop="ideal") / _pos_rmse("cube", "paper")
     assert ratio.min() < 0.5 and ratio.max() < 1.1, ratio
-    ratio = _pos_rmse("cube", "improved", attitude_loop="px4") / _pos_rmse("cube", "improved")
+    ratio = _pos_rmse("cube", "improved", attitude_loop="ideal") / _pos_rmse("cube", "improved")
     assert np.all((ratio > 0.99) & (ratio < 1.1)), ratio
+
+
+def test_px4_conditions_cost_the_paper_law_metres_and_the_improved_law_centimetres():
+    """What flight sees (drag, PX4's attitude lag, estimate errors, 50 Hz): the paper law's
+    switching gain of 2 m/s^2 cannot carry the helix's 2 m/s^2 of drag and it holds metres off;
+    the improved law's disturbance observer keeps it within 0.1 m of its estimate."""
+    m = load_mission("missions/cube.toml").with_adjacency("constant")
+    paper = study.run(m.with_law("paper"), conditions="px4").summary()["uavs"]
+    improved = study.run(m, conditions="px4").summary()["uavs"]
+    assert max(u["seen_pos_rmse_after_10s_m"] for u in paper) > 0.5
+    assert max(u["seen_pos_rmse_after_10s_m"] for u in improved) < 0.1
+    assert max(u["final_mean_seen_pos_err_m"] for u in improved) < 0.1

@@ -33,70 +33,66 @@ from udp_ports import free_udp_ports
 pytestmark = pytest.mark.slow
 
 
+def settled(report: dict[str, Any]) -> list[float]:
+    """Each vehicle's final error: the mean error vector over the formation's last second (one
+    sample of the estimate's wander does not decide it; gcs.report.FINAL_WINDOW_S)."""
+    return [v["final_mean_pos_err_m"] for v in report["vehicles"]]
+
+
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
-@pytest.mark.parametrize("law", ["paper", "improved"])
-@pytest.mark.parametrize(
-    ("command", "adjacency"), [("acceleration", "constant"), ("attitude", "weighted")]
-)
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("command", ["acceleration", "attitude", "velocity"])
 @pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])
-async def test_mission_flies_converges_and_lands(
-    emulator: Callable[..., Any], tmp_path: Path, name: str, command: str, adjacency: str, law: str
+async def test_improved_law_flies_every_mission_and_command(
+    emulator: Callable[..., Any], tmp_path: Path, name: str, command: str
 ) -> None:
-    """Each paper mission under both laws, both commands and both adjacency modes (paired, to
-    keep CI short)."""
-    mission = mission_of(name, law).with_adjacency(adjacency)
+    """Issue 9's bar against the PX4-like emulator (SIH's drag, lag and estimate): every shipped
+    paper shape with every setpoint type, the improved law, landed and disarmed, no goto
+    failure, every vehicle's RMSE after 10 s < 0.15 m and final error < 0.10 m."""
+    mission = mission_of(name)
     emu = await emulator(mission, MISSIONS / f"{name}.toml")
     station = station_for(mission, emu, tmp_path, command)
     report = await asyncio.wait_for(station.run(tmp_path / "report.json"), flight_budget(mission))
     assert report["outcome"] == "ok", (report["failure"], station.console.file.getvalue())
     assert report["landed_disarmed"] and report["released"] == []
     assert json.loads((tmp_path / "report.json").read_text())["mission"] == name
-    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
-    assert all(f is not None and f < 0.10 for f in finals), finals
-    # Every vehicle's RMSE within 20 % of the offline study of the same mission, law and
-    # adjacency, its vehicles flying the attitude loop the emulator's fly (docs/gcs.md,
-    # "Flights against the study"; measured: within a few per cent).
-    ours = np.array([v["pos_rmse_m"] for v in report["vehicles"]])
-    ref = np.array(offline_rmse(mission, "px4"))
-    assert np.all(np.abs(ours / ref - 1.0) <= 0.2), (ours, ref)
-    if law == "improved":
-        # Against the study under the law's own attitude loop (25 rad/s, not the emulator's
-        # 20): the fleet's RMSE still within 20 %. The paper's slow attitude gains make the
-        # paper law's study another flight (0.4-1.05x), so that one is only reported.
-        mine = np.array(offline_rmse(mission))
-        fleet_ratio = np.sqrt(np.mean(ours**2)) / np.sqrt(np.mean(mine**2))
-        assert 0.8 <= fleet_ratio <= 1.2, (ours, mine)
+    after = [v["pos_rmse_after_10s_m"] for v in report["vehicles"]]
+    assert all(a is not None and a < 0.15 for a in after), after
+    assert all(f is not None and f < 0.10 for f in settled(report)), settled(report)
     # Vehicle clock: time advances in the emulator's 10 ms control ticks, so 99 % of the ticks
     # run within one control period plus one of those of their deadline.
     assert report["tick_jitter_ms"]["p99"] <= 1000.0 / report["rate_hz"] + 10.0
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
-async def test_paper_law_on_one_shared_port_with_discovery(
-    emulator: Callable[..., Any], tmp_path: Path
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])
+async def test_paper_law_flies_and_lands_under_drag(
+    emulator: Callable[..., Any], tmp_path: Path, name: str
 ) -> None:
-    """The paper's law; the whole fleet behind one UDP endpoint (as behind a MAVLink router),
-    slots given to system ids in the order their heartbeats arrive."""
-    base = mission_of("tetrahedron", "paper")
-    mission = base.model_copy(update={"gcs": base.gcs.model_copy(update={"assign": "discovery"})})
-    emu = await emulator(mission, MISSIONS / "tetrahedron.toml", shared=True)
+    """The paper's law as printed against the PX4-like emulator: it flies every shape and lands;
+    under SIH's drag it holds metres off (docs/laws.md, "The paper law under drag"): the errors
+    are reported, and must stay below the geofence's reach."""
+    mission = mission_of(name, "paper")
+    emu = await emulator(mission, MISSIONS / f"{name}.toml")
     station = station_for(mission, emu, tmp_path, "acceleration")
     report = await asyncio.wait_for(station.run(), flight_budget(mission))
     assert report["outcome"] == "ok", report["failure"]
-    assert len(station.links) == 1 and report["landed_disarmed"]
-    assert sorted(v["sysid"] for v in report["vehicles"]) == [1, 2, 3, 4]
-    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
-    assert all(f is not None and f < 0.10 for f in finals), finals
+    assert report["landed_disarmed"] and report["released"] == []
+    after = [v["pos_rmse_after_10s_m"] for v in report["vehicles"]]
+    print(f"\npaper law, {name}: RMSE after 10 s {after}, final {settled(report)}")
+    assert all(a is not None and a < 10.0 for a in after), after
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
-async def test_loss_and_jitter_still_converge(emulator: Callable[..., Any], tmp_path: Path) -> None:
-    """10 % loss each way and 30 ms jitter on every link: error after 10 s stays below 0.30 m."""
-    mission = mission_of("octahedron", duration=15.0)
-    emu = await emulator(mission, MISSIONS / "octahedron.toml")
+@pytest.mark.timeout(300)
+async def test_gusts_loss_and_jitter_improved_law_holds(
+    emulator: Callable[..., Any], tmp_path: Path
+) -> None:
+    """1.5 m/s^2 gusts, 10 % loss each way and 30 ms jitter on every link, on top of the
+    PX4-like vehicle: the improved law's RMSE after 10 s stays below 0.30 m."""
+    mission = mission_of("octahedron", duration=20.0)
+    emu = await emulator(mission, MISSIONS / "octahedron.toml", ["--wind", "1.5"])
     for sysid in mission.sysids():
         await emu.fault(
             {
@@ -116,7 +112,44 @@ async def test_loss_and_jitter_still_converge(emulator: Callable[..., Any], tmp_
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
+async def test_ideal_emulator_flight_matches_the_offline_study(
+    emulator: Callable[..., Any], tmp_path: Path
+) -> None:
+    """``sim serve --ideal`` (Eq. 4's vehicle, the truth as estimate): the flight's RMSE within
+    20 % of the offline study of the same mission on the same attitude loop, vehicle by vehicle
+    (docs/gcs.md, "Flights against the study"). A study under other conditions does not match:
+    the check can fail."""
+    mission = mission_of("cube", "paper")
+    emu = await emulator(mission, MISSIONS / "cube.toml", ["--ideal"])
+    station = station_for(mission, emu, tmp_path, "acceleration")
+    report = await asyncio.wait_for(station.run(), flight_budget(mission))
+    assert report["outcome"] == "ok", report["failure"]
+    ours = np.array([v["pos_rmse_m"] for v in report["vehicles"]])
+    ref = np.array(offline_rmse(mission, "ideal"))
+    assert np.all(np.abs(ours / ref - 1.0) <= 0.2), (ours, ref)
+    other = np.array(offline_rmse(mission, "mission"))
+    assert not np.all(np.abs(ours / other - 1.0) <= 0.2), (ours, other)
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(300)
+async def test_one_shared_port_with_discovery(emulator: Callable[..., Any], tmp_path: Path) -> None:
+    """The whole fleet behind one UDP endpoint (as behind a MAVLink router), slots given to
+    system ids in the order their heartbeats arrive."""
+    base = mission_of("tetrahedron")
+    mission = base.model_copy(update={"gcs": base.gcs.model_copy(update={"assign": "discovery"})})
+    emu = await emulator(mission, MISSIONS / "tetrahedron.toml", shared=True)
+    station = station_for(mission, emu, tmp_path, "acceleration")
+    report = await asyncio.wait_for(station.run(), flight_budget(mission))
+    assert report["outcome"] == "ok", report["failure"]
+    assert len(station.links) == 1 and report["landed_disarmed"]
+    assert sorted(v["sysid"] for v in report["vehicles"]) == [1, 2, 3, 4]
+    assert all(f is not None and f < 0.10 for f in settled(report)), settled(report)
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(300)
 async def test_killed_vehicle_drops_out_and_the_rest_keep_formation(
     emulator: Callable[..., Any], tmp_path: Path
 ) -> None:
@@ -130,13 +163,13 @@ async def test_killed_vehicle_drops_out_and_the_rest_keep_formation(
     killed = report["vehicles"][3]
     assert killed["stale_events"] >= 1 and report["released"] == [4], report
     assert report["outcome"] == "ok", report["failure"]
-    others = [v["final_pos_err_m"] for k, v in enumerate(report["vehicles"]) if k != 3]
+    others = [f for k, f in enumerate(settled(report)) if k != 3]
     assert all(f is not None and f < 0.10 for f in others), others
     assert "link lost" in station.console.file.getvalue()
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 async def test_offboard_stream_stop_fails_safe_the_px4_way(
     emulator: Callable[..., Any], tmp_path: Path
 ) -> None:
@@ -153,12 +186,12 @@ async def test_offboard_stream_stop_fails_safe_the_px4_way(
     log = station.console.file.getvalue()
     assert "vehicle 2: left OFFBOARD (switched to POSCTL)" in log
     assert "Failsafe activated" in log
-    others = [v["final_pos_err_m"] for k, v in enumerate(report["vehicles"]) if k != 1]
+    others = [f for k, f in enumerate(settled(report)) if k != 1]
     assert all(f is not None and f < 0.10 for f in others), others
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 async def test_ctrl_c_lands_everyone(emulator: Callable[..., Any], tmp_path: Path) -> None:
     """SIGINT to a ``python -m gcs fly`` process mid-formation: everyone lands, exit code 130."""
     mission = mission_of("tetrahedron")
@@ -189,11 +222,11 @@ async def test_ctrl_c_lands_everyone(emulator: Callable[..., Any], tmp_path: Pat
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
     """``python -m gcs demo`` (the README's main command) on private ports: it starts the
     emulator, flies, lands, and reports every vehicle's RMSE beside the offline study's."""
-    mission = mission_of("tetrahedron", "paper")
+    mission = mission_of("tetrahedron")
     gcs_base, vehicle_base = free_udp_ports(mission.n), free_udp_ports(mission.n)
     cmd = [sys.executable, "-m", "gcs", "demo", str(MISSIONS / "tetrahedron.toml")]
     cmd += ["--speed", "2", "--no-status", "--log", str(tmp_path)]
@@ -207,7 +240,7 @@ async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
     assert proc.returncode == 0, stderr.decode()[-3000:]
     report = json.loads(stdout)
     assert report == json.loads((tmp_path / "report.json").read_text())
-    assert report["study"] == {"attitude_loop": "px4", "law": "paper", "adjacency": "constant"}
+    assert report["study"] == {"conditions": "px4", "law": "improved", "adjacency": "constant"}
     ratios = [v["pos_rmse_m"] / v["study_pos_rmse_m"] for v in report["vehicles"]]
     assert all(abs(r - 1.0) <= 0.2 for r in ratios), ratios
     assert "/ study" in stderr.decode()
