@@ -41,7 +41,7 @@ def _gcs_socket() -> socket.socket:
     return s
 
 
-def _start(n: int, speed: str, duration: float) -> subprocess.Popen[str]:
+def _start(n: int, speed: str, duration: float, ideal: bool = False) -> subprocess.Popen[str]:
     args = [
         sys.executable,
         "-m",
@@ -60,6 +60,7 @@ def _start(n: int, speed: str, duration: float) -> subprocess.Popen[str]:
         str(GCS_PORT),
         "--remote-port-max",
         str(GCS_PORT),
+        *(["--ideal"] if ideal else []),
     ]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
@@ -107,11 +108,12 @@ def _trim(gcs: socket.socket, n: int) -> None:
             gcs.sendto(cmd.pack(packer), ("127.0.0.1", VEHICLE_PORT + i))
 
 
-def speed_factor(n: int, speed: str, duration: float, trimmed: bool) -> float:
-    """Emulator seconds per wall second of ``serve`` with ``n`` vehicles."""
+def speed_factor(n: int, speed: str, duration: float, trimmed: bool, ideal: bool = False) -> float:
+    """Emulator seconds per wall second of ``serve`` with ``n`` vehicles (``ideal``: the
+    idealised vehicle, the truth as its estimate)."""
     gcs = _gcs_socket()
     try:
-        proc = _start(n, speed, duration)
+        proc = _start(n, speed, duration, ideal)
         if trimmed:
             _trim(gcs, n)
         out, _ = proc.communicate(timeout=duration * 20 + 60)
@@ -160,7 +162,11 @@ def main() -> None:
     n_trim = max_realtime_vehicles(True, 64)
     print(f"vehicles in real time, HEARTBEAT + LPN + ATTITUDE 50 Hz: {n_trim}")
     factor = speed_factor(8, "max", 30.0, False)
-    print(f"real-time factor, 8 vehicles, default streams, --speed max: {factor:.1f}x")
+    ideal = speed_factor(8, "max", 30.0, False, ideal=True)
+    print(
+        f"real-time factor, 8 vehicles, default streams, --speed max: {factor:.1f}x "
+        f"(--ideal, the same run: {ideal:.1f}x)"
+    )
     per_vehicle = (rss_kib(201) - rss_kib(1)) / 200
     print(f"memory per vehicle (RSS):                                {per_vehicle:.0f} KiB")
 

@@ -22,6 +22,7 @@ class FleetState(NamedTuple):
     v: np.ndarray
     eta: np.ndarray
     fresh: np.ndarray
+    sampled_at: np.ndarray  # (N,) when each state arrived (GCS clock), NaN if none
 
 
 class Fleet:
@@ -71,9 +72,12 @@ class Fleet:
         ned_v = np.full((3, self.n), np.nan)
         att = np.full((3, self.n), np.nan)
         fresh = np.zeros(self.n, dtype=bool)
+        sampled = np.full(self.n, np.nan)
         for k, vehicle in enumerate(self.slots):
             if vehicle is None or not vehicle.has_state():
                 continue
+            if vehicle.position_at is not None:
+                sampled[k] = vehicle.position_at
             ned_p[:, k], ned_v[:, k], att[:, k] = (
                 vehicle.position_ned,
                 vehicle.velocity_ned,
@@ -83,4 +87,4 @@ class Fleet:
         p = placement.to_shared(ned_p, self.offsets)
         v = frames.enu_ned(ned_v.T).T
         eta = frames.euler_enu_ned(att.T).T
-        return FleetState(p, v, eta, fresh)
+        return FleetState(p, v, eta, fresh, sampled)

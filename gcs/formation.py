@@ -15,6 +15,9 @@ from gcs.jit import jit
 from gcs.mission import Mission
 from gcs.observer import ObserverGains, ObserverState
 
+# States older than this are not extrapolated further (they leave the graph at 0.5 s anyway).
+MAX_EXTRAPOLATION_S = 0.1
+
 EQ22_INPUTS = {
     "position_law": law.POSITION_LAW,
     "velocity_error": law.DESIRED_VELOCITY_ERROR,
@@ -46,6 +49,7 @@ class Commands(NamedTuple):
     desired_velocity: np.ndarray  # (3, N)
     adjacency: np.ndarray  # (N, N)
     spanning_tree: bool
+    position: np.ndarray  # (3, N) the states the law used: brought to the tick's time
 
 
 def law_params(mission: Mission) -> law.LawParams:
@@ -128,16 +132,33 @@ def formation_step(
     active: np.ndarray,
     obs: ObserverState,
     a_sent: np.ndarray,
-    dt: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, ObserverState]:
-    """(accel, thrust, attitude, pd, vd, adjacency, observer state) for all vehicles at
-    formation time ``t``, from the reported states, the observers' state ``obs`` and the
-    acceleration ``a_sent`` at the previous sample, ``dt`` seconds ago."""
+    dt: np.ndarray,
+    age: np.ndarray,
+) -> tuple[
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    np.ndarray,
+    ObserverState,
+    np.ndarray,
+]:
+    """(accel, thrust, attitude, pd, vd, adjacency, observer state, positions used) for all
+    vehicles at formation time ``t``, from the reported states, the observers' state ``obs``,
+    the acceleration ``a_sent`` at the previous tick, ``dt`` (N,), each vehicle's time since
+    its previous state sample (0: none new; gcs.observer), and ``age`` (N,), how old each
+    state is at ``t``: the positions are brought to ``t`` with the blended velocity before the
+    law compares them with the desired ones (a state 10 ms old on a 2 m/s helix is 2 cm
+    behind)."""
     pd, vd, ad = desired_states(setup, t)
     v_c, d_hat, obs = observer.observe(obs, p, v, a_sent, active, dt, setup.observer)
-    a = topology.adjacency(p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active)
-    acc, u1, eta_d = law.position_law(p, v_c, eta, pd, vd, ad, a, setup.law, d_hat)
-    return acc, u1, eta_d, pd, vd, a, obs
+    p_now = p + v_c * age.reshape(1, -1)
+    a = topology.adjacency(
+        p_now, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active
+    )
+    acc, u1, eta_d = law.position_law(p_now, v_c, eta, pd, vd, ad, a, setup.law, d_hat)
+    return acc, u1, eta_d, pd, vd, a, obs, p_now
 
 
 class Formation:
@@ -150,12 +171,14 @@ class Formation:
         self.n = mission.n
         self.observer = observer.new_state(self.n)
         self._last_t: float | None = None
+        self._last_sample = np.full(self.n, np.nan)
         self._sent = np.zeros((3, self.n))
 
     def reset(self) -> None:
         """Forget the observers' state (after a warm-up call, before the formation starts)."""
         self.observer = observer.new_state(self.n)
         self._last_t = None
+        self._last_sample = np.full(self.n, np.nan)
         self._sent = np.zeros((3, self.n))
 
     def sent(self, accel: np.ndarray) -> None:
@@ -164,12 +187,36 @@ class Formation:
         self._sent = np.where(np.isfinite(accel), accel, 0.0)
 
     def commands(
-        self, t: float, p: np.ndarray, v: np.ndarray, eta: np.ndarray, active: np.ndarray
+        self,
+        t: float,
+        p: np.ndarray,
+        v: np.ndarray,
+        eta: np.ndarray,
+        active: np.ndarray,
+        sampled_at: np.ndarray | None = None,
+        now: float | None = None,
     ) -> Commands:
-        """Commands for formation time ``t`` from states (3, N) in one shared ENU frame."""
-        dt = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
+        """Commands for formation time ``t`` from states (3, N) in one shared ENU frame;
+        ``sampled_at`` (N,) is when each vehicle's state arrived (the GCS clock: receipt, not
+        the vehicle's time_boot_ms, which a spoofed or rebooted vehicle can move), so the
+        observers step on samples, not ticks, and each state is brought to ``now`` (the GCS
+        time of this tick) before use (None: every state is new at every call, and current)."""
+        age = np.zeros(self.n)
+        if sampled_at is None:
+            step = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
+            dt = np.full(self.n, step)
+        else:
+            sampled = np.asarray(sampled_at, dtype=float)
+            dt = np.where(
+                np.isfinite(sampled - self._last_sample), sampled - self._last_sample, 0.0
+            )
+            # A clock that went backwards (a reboot) restarts the observers, as a gap does.
+            dt = np.where(dt < 0.0, np.inf, dt)
+            self._last_sample = sampled
+            if now is not None:
+                age = np.clip(np.nan_to_num(now - sampled), 0.0, MAX_EXTRAPOLATION_S)
         self._last_t = float(t)
-        acc, u1, eta_d, pd, vd, a, self.observer = formation_step(
+        acc, u1, eta_d, pd, vd, a, self.observer, p_now = formation_step(
             self.setup,
             float(t),
             np.ascontiguousarray(p, dtype=float),
@@ -179,8 +226,9 @@ class Formation:
             self.observer,
             self._sent,
             dt,
+            age,
         )
         self._sent = acc
         sub = a[np.ix_(active, active)] if np.any(active) else a[:0, :0]
         tree = bool(sub.shape[0] > 0 and topology.has_spanning_tree(sub))
-        return Commands(acc, u1, eta_d, pd, vd, a, tree)
+        return Commands(acc, u1, eta_d, pd, vd, a, tree, p_now)

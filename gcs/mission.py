@@ -26,6 +26,16 @@ PositiveVec3 = Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)]
 VehicleId = Annotated[int, Field(ge=1, le=255)]
 
 
+def _axes(**bounds: float) -> Any:
+    """Three numbers, one per axis, each within ``bounds`` (pydantic's ge / gt / le)."""
+    return Annotated[list[Annotated[float, Field(**bounds)]], Field(min_length=3, max_length=3)]
+
+
+Sigmas3 = _axes(ge=0, le=100)  # per-axis sigmas of an estimate's error (m, m/s)
+Times3 = _axes(gt=0, le=3600)  # per-axis correlation times (s)
+Angles3 = _axes(ge=0, le=1)  # per-axis angle sigmas (rad)
+
+
 class MissionError(ValueError):
     """A mission file that cannot be flown; the message is meant for the user as it is."""
 
@@ -39,37 +49,33 @@ class Estimator(_Strict):
     that wanders (a first-order Gauss-Markov bias, sigma and correlation time) plus white noise,
     position and velocity errors independent (PX4's EKF2 velocity is not the derivative of its
     position to within 0.2 m/s). Defaults: fitted to PX4 SITL's LOCAL_POSITION_NED against SIH's
-    ground truth (docs/px4-conformance.md, "Estimator"). Axes are north, east, down; roll,
+    ground truth (docs/px4-conformance.md, "Dynamics"). Axes are north, east, down; roll,
     pitch, yaw."""
 
-    position_sigma_m: Annotated[
-        list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
-    ] = Field([0.13, 0.10, 0.30], description="wandering position error, sigma per axis (m)")
-    position_tau_s: Annotated[
-        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
-    ] = Field([2.0, 2.0, 14.0], description="correlation time of the position error, per axis (s)")
-    velocity_sigma_mps: Annotated[
-        list[Annotated[float, Field(ge=0, le=100)]], Field(min_length=3, max_length=3)
-    ] = Field([0.22, 0.18, 0.17], description="wandering velocity error, sigma per axis (m/s)")
-    velocity_tau_s: Annotated[
-        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
-    ] = Field([1.8, 1.8, 7.0], description="correlation time of the velocity error, per axis (s)")
+    position_sigma_m: Sigmas3 = Field(
+        [0.13, 0.10, 0.30], description="wandering position error, sigma per axis (m)"
+    )
+    position_tau_s: Times3 = Field(
+        [2.0, 2.0, 14.0], description="correlation time of the position error, per axis (s)"
+    )
+    velocity_sigma_mps: Sigmas3 = Field(
+        [0.22, 0.18, 0.17], description="wandering velocity error, sigma per axis (m/s)"
+    )
+    velocity_tau_s: Times3 = Field(
+        [1.8, 1.8, 7.0], description="correlation time of the velocity error, per axis (s)"
+    )
     white_position_m: Annotated[float, Field(ge=0, le=100)] = Field(
         0.002, description="white noise on each reported position (m)"
     )
     white_velocity_mps: Annotated[float, Field(ge=0, le=100)] = Field(
         0.02, description="white noise on each reported velocity (m/s)"
     )
-    attitude_sigma_rad: Annotated[
-        list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=3, max_length=3)
-    ] = Field(
+    attitude_sigma_rad: Angles3 = Field(
         [0.016, 0.016, 0.08],
         description="wandering roll, pitch, yaw error, sigma (rad); the vehicle holds its "
         "estimated attitude, so its true attitude is off by as much",
     )
-    attitude_bias_rad: Annotated[
-        list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=3, max_length=3)
-    ] = Field(
+    attitude_bias_rad: Angles3 = Field(
         [0.014, 0.014, 0.09],
         description="constant part of the attitude error, drawn per vehicle at boot, sigma "
         "(rad): PX4 SIH's ATTITUDE sits 0.5-1.5 deg (roll, pitch) and 2-12 deg (yaw) off the "
@@ -81,9 +87,9 @@ class Estimator(_Strict):
         "captured, PX4 SIH's ATTITUDE is 0.1 deg (roll), 0.7 deg (pitch), 1.7 deg (yaw) off "
         "the truth on average",
     )
-    attitude_tau_s: Annotated[
-        list[Annotated[float, Field(gt=0, le=3600)]], Field(min_length=3, max_length=3)
-    ] = Field([3.0, 3.0, 30.0], description="correlation time of the attitude error, per axis (s)")
+    attitude_tau_s: Times3 = Field(
+        [3.0, 3.0, 30.0], description="correlation time of the attitude error, per axis (s)"
+    )
 
 
 class VehicleModel(_Strict):
@@ -122,9 +128,9 @@ class VehicleModel(_Strict):
 class ImprovedGains(_Strict):
     """Extra gains of the ``improved`` law (docs/laws.md); the other laws ignore them."""
 
-    reaching_gain: PositiveFloat = Field(2.0, description="proportional reaching gain (1/s)")
+    reaching_gain: PositiveFloat = Field(1.5, description="proportional reaching gain (1/s)")
     boundary_layer_mps: PositiveFloat = Field(
-        0.5, description="boundary layer width of sat() replacing sgn() (m/s)"
+        1.0, description="boundary layer width of sat() replacing sgn() (m/s)"
     )
     accel_budget_mps2: PositiveFloat = Field(
         4.0, description="deceleration the sqrt-shaped sliding surface plans with (m/s^2)"
@@ -140,7 +146,7 @@ class ImprovedGains(_Strict):
         50.0, description="bandwidth of the desired-angle command filter (rad/s)"
     )
     position_bandwidth_radps: PositiveFloat = Field(
-        2.0,
+        2.2,
         description="lambda: the position part (1 + k1) e + sum a_ij (e_i - e_j) is scaled by "
         "lambda / (1 + k1 + d_i), d_i the vehicle's in-degree, so a formation error closes at "
         "lambda (rad/s); with normalise_coupling = false, by lambda alone (earlier versions: 1)",
@@ -149,19 +155,20 @@ class ImprovedGains(_Strict):
         True, description="divide the position part by 1 + k1 + d_i (see position_bandwidth)"
     )
     velocity_blend_radps: Annotated[float, Field(ge=0, le=100)] = Field(
-        6.0,
+        10.0,
         description="k_b: below this frequency the law's velocity is the derivative of the "
         "reported position, above it the reported velocity (0: the reported velocity)",
     )
     disturbance_bandwidth_radps: Annotated[float, Field(ge=0, le=100)] = Field(
-        2.0,
+        4.0,
         description="L: bandwidth of the disturbance observer (drag, wind, thrust error) "
         "whose estimate the law subtracts (0: none)",
     )
     response_lag_s: Annotated[float, Field(ge=0, le=5)] = Field(
-        0.2,
+        0.3,
         description="tau: the vehicle's lag from commanded to achieved acceleration, "
-        "as the disturbance observer models it (PX4 SIH: 0.2 s)",
+        "as the disturbance observer models it, first order (PX4 SIH: a fitted pure delay of "
+        "0.2 s; a first-order model needs 0.3 s to match its phase at the loop's crossover)",
     )
     disturbance_max_mps2: PositiveFloat = Field(
         4.0, description="bound on the disturbance estimate, per axis (m/s^2)"

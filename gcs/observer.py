@@ -43,20 +43,30 @@ class ObserverGains(NamedTuple):
     d_max: float  # bound on |d_hat| per axis (m/s^2)
 
 
+# A gap between two samples longer than this restarts a vehicle's observers (a link gap, a
+# clock jump): integrating across it would only carry stale state forward.
+MAX_SAMPLE_GAP_S = 0.5
+
+
 class ObserverState(NamedTuple):
-    """Per vehicle (3, N): filtered position, DOB state, modelled acceleration; and (N,) whether
-    each vehicle's observers run (a vehicle joins from its current state)."""
+    """Per vehicle (3, N): filtered position, the last reported velocity, DOB state, modelled
+    acceleration, the last blended velocity and disturbance estimate; and (N,) whether each
+    vehicle's observers run (a vehicle joins from its current state)."""
 
     x_hat: np.ndarray
+    v_prev: np.ndarray
     z: np.ndarray
     a_model: np.ndarray
+    v_c: np.ndarray
+    d_hat: np.ndarray
     running: np.ndarray
 
 
 def new_state(n: int) -> ObserverState:
     """Observers of ``n`` vehicles, not yet started."""
+    z = np.zeros((3, n))
     return ObserverState(
-        np.zeros((3, n)), np.zeros((3, n)), np.zeros((3, n)), np.zeros(n, dtype=np.bool_)
+        z, z.copy(), z.copy(), z.copy(), z.copy(), z.copy(), np.zeros(n, dtype=np.bool_)
     )
 
 
@@ -67,44 +77,63 @@ def observe(
     v: np.ndarray,
     a_sent: np.ndarray,
     active: np.ndarray,
-    dt: float,
+    dt: np.ndarray,
     gains: ObserverGains,
 ) -> tuple[np.ndarray, np.ndarray, ObserverState]:
     """(v_c, d_hat, new state) from the reported positions and velocities (3, N) and the
-    acceleration sent at the previous tick ``a_sent`` (3, N), ``dt`` seconds ago. A vehicle that
-    is not ``active`` stops its observers; when it is next active they start again from its
+    acceleration sent at the previous tick ``a_sent`` (3, N). ``dt`` (N,) is, per vehicle, the
+    time since its previous sample: the observers step on the vehicle's own samples, exactly for
+    any interval, so a tick that finds no new sample (0) or two (a late tick) changes nothing
+    (on the tick grid a repeated sample reads as a velocity step of k_b v dt, 0.4 m/s at
+    2 m/s, and the law chatters). Per sample of interval h the filter predicts
+    x_hat + h v_prev and corrects by 1 - exp(-k_b h) of the gap to p: the exact step of
+    x_hat' = v + k_b (p - x_hat) with v, p held over h. A vehicle that is not ``active``, or
+    whose samples are MAX_SAMPLE_GAP_S apart, stops its observers; they start again from its
     reported state with d_hat = 0 (so does every vehicle at the first tick)."""
     n = p.shape[1]
     x_hat = state.x_hat.copy()
+    v_prev = state.v_prev.copy()
     z = state.z.copy()
     a_model = state.a_model.copy()
+    v_c = state.v_c.copy()
+    d_hat = state.d_hat.copy()
     running = state.running.copy()
-    v_c = v.copy()
-    d_hat = np.zeros((3, n))
     kb, big_l = gains.blend, gains.bandwidth
-    decay = np.exp(-dt / gains.lag) if gains.lag > 0.0 else 0.0
     for i in range(n):
-        if not active[i]:
+        h = dt[i]
+        if not active[i] or h > MAX_SAMPLE_GAP_S:
             running[i] = False
+        if not active[i]:
+            for k in range(3):
+                v_c[k, i] = v[k, i]
             continue
         if not running[i]:
             running[i] = True
             for k in range(3):
                 x_hat[k, i] = p[k, i]
+                v_prev[k, i] = v[k, i]
                 z[k, i] = v[k, i]
                 a_model[k, i] = 0.0
+                v_c[k, i] = v[k, i]
+                d_hat[k, i] = 0.0
             continue
+        if h <= 0.0:
+            continue  # no new sample: v_c and d_hat as at the last one
+        follow = 1.0 - np.exp(-kb * h)
+        decay = np.exp(-h / gains.lag) if gains.lag > 0.0 else 0.0
         for k in range(3):
-            # Complementary filter, one explicit step of x_hat' = v + k_b (p - x_hat).
+            predicted = x_hat[k, i] + h * v_prev[k, i]
+            x_hat[k, i] = predicted + follow * (p[k, i] - predicted)
             vc = v[k, i] + kb * (p[k, i] - x_hat[k, i])
-            x_hat[k, i] += dt * vc
             v_c[k, i] = vc
+            v_prev[k, i] = v[k, i]
             if big_l > 0.0:
                 a_model[k, i] = a_sent[k, i] + (a_model[k, i] - a_sent[k, i]) * decay
-                d = big_l * (vc - z[k, i])
+                zk = z[k, i] + h * (a_model[k, i] + d_hat[k, i])
+                d = big_l * (vc - zk)
                 if abs(d) > gains.d_max:  # anti-windup: the state follows the bound
                     d = min(max(d, -gains.d_max), gains.d_max)
-                    z[k, i] = vc - d / big_l
-                z[k, i] += dt * (a_model[k, i] + d)
+                    zk = vc - d / big_l
+                z[k, i] = zk
                 d_hat[k, i] = d
-    return v_c, d_hat, ObserverState(x_hat, z, a_model, running)
+    return v_c, d_hat, ObserverState(x_hat, v_prev, z, a_model, v_c, d_hat, running)

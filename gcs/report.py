@@ -182,7 +182,7 @@ def report_table(report: dict[str, Any]) -> Table:
         f"{report.get('outcome', '?')}; tick jitter p50 {jit['p50']:.1f} / p99 {jit['p99']:.1f} ms"
     )
     keys = ["pos_rmse_m", "pos_rmse_after_10s_m", "final_pos_err_m", "final_mean_pos_err_m"]
-    heads = ["RMSE m", "RMSE after 10 s m", "final error m", "last 1 s mean m"]
+    heads = ["RMSE m", "after 10 s m", "final m", "1 s mean m"]
     study = "study" in report
     if study:
         keys.insert(1, "study_pos_rmse_m")

@@ -11,7 +11,8 @@ GOTO      each airborne vehicle flies to its initial position (Tables 3-5) under
           position controller: position setpoints in its local frame, moving from where it
           stood towards the goal at ``goto_speed_mps`` (PX4 would otherwise fly a step at
           MPC_XY_VEL_MAX). It has arrived once it stays within ``goto_tolerance_m`` for
-          ``goto_dwell_s`` (an estimate wanders 0.2-0.3 m, FACTS.md: no all-at-once box);
+          ``goto_dwell_s`` (an estimate wanders 0.2-0.3 m, FACTS.md: no all-at-once box; the
+          formation law closes what is left);
           vehicles whose initial height is ~0 stay on the ground, disarmed, on the setpoint
           stream
 ARM       (again, only if some stayed on the ground) arm those now: PX4 disarms a vehicle
@@ -80,8 +81,10 @@ class Config:
     mode_timeout_s: float = 5.0
     arm_timeout_s: float = 8.0
     goto_timeout_s: float = 60.0
-    # PX4's hold on its own estimate wanders 0.25 m RMS (the captured hover): 2 sigma, held 1 s.
-    goto_tolerance_m: float = 0.5
+    # PX4's hold on its own estimate wanders 0.25 m RMS (the captured hover), 1 m under 1.5 m/s^2
+    # gusts: arrival within 1 m, held 1 s. The law closes the rest: it starts from the paper's
+    # initial states, metres off, anyway.
+    goto_tolerance_m: float = 1.0
     goto_dwell_s: float = 1.0
     goto_speed_mps: float = 2.0
     land_timeout_s: float = 120.0
@@ -138,6 +141,7 @@ class Sequence:
     _goto_since: float | None = None
     _within_since: dict[int, float] = field(default_factory=dict)  # slot -> entered tolerance
     _arrived: set[int] = field(default_factory=set)
+    _p_used: np.ndarray | None = None  # the formation tick's positions, as the law used them
 
     @classmethod
     def for_mission(cls, mission: Mission, fleet: Fleet, config: Config | None = None) -> Sequence:
@@ -287,7 +291,9 @@ class Sequence:
             self._landing(now, elapsed)
 
         active = state.fresh & np.array([v is not None and v.commanded for v in self.fleet.slots])
-        return Tick(now, phase, formation_t, state.p, state.v, target, accel, active, sent)
+        p = self._p_used if phase == Phase.FORMATION and self._p_used is not None else state.p
+        self._p_used = None
+        return Tick(now, phase, formation_t, p, state.v, target, accel, active, sent)
 
     # ------------------------------------------------------------------ steps
     def _missing(self, vehicle: Vehicle | None, slot: int, now: float) -> str | None:
@@ -473,7 +479,7 @@ class Sequence:
         p = np.where(np.isfinite(state.p), state.p, 0.0)
         v = np.where(np.isfinite(state.v), state.v, 0.0)
         eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
-        cmd = self.formation.commands(t, p, v, eta, active)
+        cmd = self.formation.commands(t, p, v, eta, active, state.sampled_at, now)
         if cmd.spanning_tree != self._tree:
             self._tree = cmd.spanning_tree
             self._say(
@@ -483,6 +489,8 @@ class Sequence:
             )
         accel, sent = self._safe_send(now, cmd.accel, state, active, cmd)
         self.formation.sent(accel)
+        # The report measures what the law measured: the states brought to this tick's time.
+        self._p_used = np.where(active, cmd.position, state.p)
         if t >= self.duration_s:
             self._say(f"formation phase complete after {t:.1f} s")
             self._land(now)

@@ -50,7 +50,8 @@ class Trace(NamedTuple):
 class LoopState(NamedTuple):
     """What the loop carries from one chunk to the next: the model's state (12, N), the angle
     reference (3, 3, N), the law's held output (4, N: U1, desired angles), the rotors' thrust
-    (N,), the observers and the last commanded acceleration (3, N)."""
+    (N,), the observers, the last commanded acceleration (3, N), and the law's outputs on their
+    way to the vehicles (D + 1, 4, N: a ground station's latency of D law samples)."""
 
     x: np.ndarray
     ref: np.ndarray
@@ -58,6 +59,7 @@ class LoopState(NamedTuple):
     thrust: np.ndarray
     obs: ObserverState
     accel: np.ndarray
+    pipe: np.ndarray
 
 
 def new_trace(steps: int, n: int) -> Trace:
@@ -72,8 +74,9 @@ def new_trace(steps: int, n: int) -> Trace:
     )
 
 
-def new_loop(x: np.ndarray) -> LoopState:
-    """The loop at rest in state ``x`` (12, N), nothing commanded yet."""
+def new_loop(x: np.ndarray, delay_samples: int = 0) -> LoopState:
+    """The loop at rest in state ``x`` (12, N), nothing commanded yet; the law's output reaches
+    the vehicles ``delay_samples`` law samples after it is computed."""
     n = x.shape[1]
     return LoopState(
         x,
@@ -82,6 +85,7 @@ def new_loop(x: np.ndarray) -> LoopState:
         np.zeros(n),
         new_state(n),
         np.zeros((3, n)),
+        np.zeros((delay_samples + 1, 4, n)),
     )
 
 
@@ -102,7 +106,7 @@ def advance(
     the new state. The position law runs every ``law_every``-th step and its output is held in
     between (1: every step). ``disturbance`` (J, 9, N) holds the estimate errors and gusts of the
     law samples of this chunk, in order (J = 0: none)."""
-    x, ref, held, thrust, obs, a_prev = state
+    x, ref, held, thrust, obs, a_prev, pipe = state
     n = x.shape[1]
     active = np.ones(n, dtype=np.bool_)
     omega_r = np.zeros(n)
@@ -111,6 +115,8 @@ def advance(
     att_error = np.zeros((3, n))
     u = np.zeros((4, n))
     lag = thrust_lag(af, dt)
+    sample_dt = np.full(n, law_every * dt)
+    fresh = np.zeros(n)  # every state is sampled when the law runs
     j = 0
     for k in range(k0, k0 + steps):
         t = k * dt
@@ -125,12 +131,20 @@ def advance(
                 gust = np.ascontiguousarray(disturbance[j, GUST])
                 att_error = np.ascontiguousarray(disturbance[j, ATTITUDE_ERROR])
                 j += 1
-            acc, u1, eta_d, pd, _, _, obs = formation_step(
-                setup, t, p + p_error, v_seen, eta, active, obs, a_prev, law_every * dt
+            acc, u1, eta_d, pd, _, _, obs, _ = formation_step(
+                setup, t, p + p_error, v_seen, eta, active, obs, a_prev, sample_dt, fresh
             )
             a_prev = acc
-            held[0] = u1
-            held[1:4] = eta_d
+            # The pipe holds the last D + 1 outputs, the oldest first: it goes out now.
+            depth = pipe.shape[0]
+            for d in range(depth - 1):
+                pipe[d] = pipe[d + 1]
+            pipe[depth - 1, 0] = u1
+            pipe[depth - 1, 1:4] = eta_d
+            if k == 0:
+                for d in range(depth - 1):
+                    pipe[d] = pipe[depth - 1]
+            held[:] = pipe[0]
         else:
             pd, _, _ = desired_states(setup, t)
         eta_d = np.ascontiguousarray(held[1:4]) - att_error
@@ -149,7 +163,7 @@ def advance(
         for a in range(3):
             trace.eta_d[k, a] = eta_d[a]
         x = rk4_step(x, u, af, dt, omega_r, gust)
-    return LoopState(x, ref, held, thrust, obs, a_prev)
+    return LoopState(x, ref, held, thrust, obs, a_prev, pipe)
 
 
 def attitude_error(trace: Trace) -> np.ndarray:

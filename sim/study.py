@@ -20,8 +20,11 @@ from sim.dynamics import airframe, initial_state
 
 Conditions = Literal["paper", "px4"]
 CONDITIONS: tuple[Conditions, ...] = ("paper", "px4")
-# What ``--conditions px4`` samples the law at: the ground station's default control rate.
+# What ``--conditions px4`` samples the law at: the ground station's default control rate; and
+# the latency a ground station adds to it, in law samples (a state up to one tick old, the
+# setpoint out at the next tick: measured 5-20 ms arrival -> setpoint, docs/gcs.md).
 FLIGHT_CONTROL_RATE_HZ = 50.0
+FLIGHT_DELAY_SAMPLES = 1
 
 CHUNK_S = 1.0  # progress granularity; the compiled loop runs a whole chunk per call
 DIVERGED_M = 1e3  # a run whose error passes this is stopped and reported as diverged
@@ -148,7 +151,8 @@ def run(
     ``conditions``: ``paper``, the paper's model as printed (no drag, the truth as the law's
     input, the mission's own attitude loop, the law at every step); ``px4``, what a flight
     against PX4 SITL meets (the mission's ``[vehicle]`` drag, damping and thrust lag, its
-    ``[vehicle.estimator]`` errors in what the law sees, PX4's attitude loop, the law at 50 Hz).
+    ``[vehicle.estimator]`` errors in what the law sees, PX4's attitude loop, the law at 50 Hz
+    and one sample late).
     ``attitude_loop`` (:mod:`sim.inner`) and ``control_rate_hz`` (None: the conditions'
     default; under ``paper``, every step) override; ``wind_mps2`` adds gusts; ``seed`` seeds
     errors and gusts. ``on_progress(steps)`` after chunks."""
@@ -161,7 +165,8 @@ def run(
     setup = setup_from_mission(mission)
     loop = inner.for_mission(mission, loop_kind)
     af = airframe(mission, real=real)
-    state = lockstep.new_loop(initial_state(mission.initial_positions, mission.initial_attitudes))
+    x0 = initial_state(mission.initial_positions, mission.initial_attitudes)
+    state = lockstep.new_loop(x0, FLIGHT_DELAY_SAMPLES if real else 0)
     law_every = 1 if control_rate_hz is None else max(1, round(1.0 / (control_rate_hz * dt)))
     trace = lockstep.new_trace(steps, mission.n)
     chunk = max(1, round(CHUNK_S / dt))

@@ -89,7 +89,7 @@ def test_fly_real_vehicles_section_against_the_emulator(tmp_path):
             assert out.returncode == 0, f"{line}\n{out.stdout[-3000:]}\n{out.stderr[-2000:]}"
         report = json.loads((cwd / "flight" / "report.json").read_text())
         assert report["outcome"] == "ok" and report["landed_disarmed"]
-        assert all(v["final_pos_err_m"] < 0.10 for v in report["vehicles"]), report
+        assert all(v["final_mean_pos_err_m"] < 0.10 for v in report["vehicles"]), report
     finally:
         for proc in procs:
             stop_group(proc, signal.SIGINT, 30)

@@ -207,7 +207,7 @@ def test_compose_up_flies_the_tetrahedron(project_image: dict[str, str], tmp_pat
     assert len(report["vehicles"]) == 4
     assert report["outcome"] == "ok" and report["landed_disarmed"], report
     for vehicle in report["vehicles"]:
-        assert vehicle["final_pos_err_m"] < 0.10, vehicle
+        assert vehicle["final_mean_pos_err_m"] < 0.10, vehicle
     _assert_landed_and_disarmed(logs / "flight.tlog", {1, 2, 3, 4})
 
 

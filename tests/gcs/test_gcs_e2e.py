@@ -89,10 +89,11 @@ async def test_paper_law_flies_and_lands_under_drag(
 async def test_gusts_loss_and_jitter_improved_law_holds(
     emulator: Callable[..., Any], tmp_path: Path
 ) -> None:
-    """1.5 m/s^2 gusts, 10 % loss each way and 30 ms jitter on every link, on top of the
-    PX4-like vehicle: the improved law's RMSE after 10 s stays below 0.30 m."""
+    """Gusts of 1.5 m/s^2 (RMS of the gust vector's magnitude: 0.87 m/s^2 per axis, docs/gcs.md),
+    10 % loss each way and 30 ms jitter on every link, on top of the PX4-like vehicle: the
+    improved law's RMSE after 10 s stays below 0.30 m."""
     mission = mission_of("octahedron", duration=20.0)
-    emu = await emulator(mission, MISSIONS / "octahedron.toml", ["--wind", "1.5"])
+    emu = await emulator(mission, MISSIONS / "octahedron.toml", ["--wind", "0.87"])
     for sysid in mission.sysids():
         await emu.fault(
             {

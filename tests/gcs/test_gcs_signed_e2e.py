@@ -166,7 +166,7 @@ async def test_signed_flight_shrugs_off_an_unsigned_rogue(
 
     assert report["outcome"] == "ok", (report["failure"], station.console.file.getvalue())
     assert report["landed_disarmed"] and report["released"] == [], report
-    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
+    finals = [v["final_mean_pos_err_m"] for v in report["vehicles"]]
     assert all(f is not None and f < 0.10 for f in finals), finals
     # Vehicle 1 flew armed in OFFBOARD from its first OFFBOARD heartbeat until the GCS landed it.
     seen, other = _offboard_until_landed(tmp_path / "flight.tlog", 1)

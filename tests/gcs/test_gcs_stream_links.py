@@ -506,5 +506,5 @@ async def test_tetrahedron_flies_over_tcp_through_mavproxy(
     assert station.links[0].endpoint.scheme == "tcpout"
     assert report["malformed_datagrams"] == 0 and report["messages_dropped"] == 0
     assert sorted(v["sysid"] for v in report["vehicles"]) == [1, 2, 3, 4]
-    finals = [v["final_pos_err_m"] for v in report["vehicles"]]
+    finals = [v["final_mean_pos_err_m"] for v in report["vehicles"]]
     assert all(f is not None and f < 0.10 for f in finals), finals

@@ -137,7 +137,8 @@ async def test_shared_endpoint_tells_vehicles_apart_by_sysid() -> None:
         homes = {r.msg.get_srcSystem(): r.msg for r in gcs.of_type("HOME_POSITION")}
         assert homes[2].longitude > homes[1].longitude  # vehicle 2 stands 5 m east
         for r in gcs.of_type("LOCAL_POSITION_NED"):
-            assert abs(r.msg.x) < 1e-6 and abs(r.msg.y) < 1e-6  # each its own origin
+            # Each its own origin: 0 up to the estimate's error, not vehicle 2's 5 m east.
+            assert abs(r.msg.x) < 1.0 and abs(r.msg.y) < 1.0
     finally:
         code, _out, err = await emu.stop()
     assert code == 0, err
