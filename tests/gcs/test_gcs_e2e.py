@@ -57,6 +57,7 @@ async def test_improved_law_flies_every_mission_and_command(
     assert report["landed_disarmed"] and report["released"] == []
     assert json.loads((tmp_path / "report.json").read_text())["mission"] == name
     after = [v["pos_rmse_after_10s_m"] for v in report["vehicles"]]
+    print(f"\n{name} {command}: RMSE after 10 s {after}, last second {settled(report)}")
     assert all(a is not None and a < 0.15 for a in after), after
     assert all(f is not None and f < 0.10 for f in settled(report)), settled(report)
     # Vehicle clock: time advances in the emulator's 10 ms control ticks, so 99 % of the ticks
@@ -109,6 +110,7 @@ async def test_gusts_loss_and_jitter_improved_law_holds(
     assert report["outcome"] == "ok", report["failure"]
     assert report["landed_disarmed"]
     after = [v["pos_rmse_after_10s_m"] for v in report["vehicles"]]
+    print(f"\ngusts, loss, jitter: RMSE after 10 s {after}")
     assert all(a is not None and a < 0.30 for a in after), after
 
 
