@@ -246,4 +246,5 @@ async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
     assert report["study"] == {"conditions": "px4", "law": "improved", "adjacency": "constant"}
     ratios = [v["pos_rmse_m"] / v["study_pos_rmse_m"] for v in report["vehicles"]]
     assert all(abs(r - 1.0) <= 0.2 for r in ratios), ratios
-    assert "/ study" in stderr.decode()
+    # The table's column heads wrap on an 80-column pipe: look for the word, not the layout.
+    assert "study" in stderr.decode().split("logs and report in")[0]

@@ -5,8 +5,8 @@ PX4 SITL x4 (SIH). Each is flown again here, over real UDP, against the (PX4-lik
 emulator with the same mission, law and command, the law configured as it was then
 (tests/fixtures/px4/flights/missions). The figures are computed from both sides' ticks.csv by
 the same code (sim.fit.flight_metrics) and compared as fleet means (the mean over the four
-vehicles): RMSE after 10 s and the mean and RMS of the commanded acceleration's norm within
-25 % of PX4's. Final errors are one sample each of a process that wanders by as much as it is
+vehicles): the mean and RMS of the commanded acceleration's norm within 25 % of PX4's, the
+RMSE after 10 s within 25 % above and 35 % below (RMSE_BOUNDS says why). Final errors are one sample each of a process that wanders by as much as it is
 large (docs/px4-conformance.md, "Flights"): they are compared in the table, not asserted.
 
 The paper law's RMSE is the exception the docs explain: its only position feedback is the
@@ -48,8 +48,12 @@ FLIGHTS = {
 }
 FIGURES = ("rmse_after_10s_m", "final_err_m", "acc_norm_mean", "acc_norm_rms")
 ASSERTED = ("rmse_after_10s_m", "acc_norm_mean", "acc_norm_rms")
-# Flights whose RMSE the docs explain rather than match (above): the bounds of ours / PX4's.
-EDGE_OF_DRAG = {"tetra-paper-accel": (0.3, 1.25), "tetra-paper-velocity": (0.3, 1.25)}
+# Bounds of ours / PX4's RMSE after 10 s. The improved law's: 25 % above, 35 % below, because
+# one flight's RMSE moves by +-15 % from run to run and today's station brings each state to
+# the tick's time, which the captured one did not (docs/px4-conformance.md, "Flights"); the
+# paper law's: on the edge of the drag (above).
+RMSE_BOUNDS = {"tetra-paper-accel": (0.3, 1.25), "tetra-paper-velocity": (0.3, 1.25)}
+IMPROVED_RMSE_BOUNDS = (0.65, 1.25)
 
 
 def fleet_means(metrics: list[fit.VehicleMetrics]) -> dict[str, float]:
@@ -79,8 +83,8 @@ async def test_captured_flight_flown_again_matches_px4(
         + " |"
     )
     for key in ASSERTED:
-        if key == "rmse_after_10s_m" and folder in EDGE_OF_DRAG:
-            lo, hi = EDGE_OF_DRAG[folder]
+        if key == "rmse_after_10s_m":
+            lo, hi = RMSE_BOUNDS.get(folder, IMPROVED_RMSE_BOUNDS)
             assert lo <= ours[key] / theirs[key] <= hi, (key, ours, theirs)
         else:
             assert ours[key] == pytest.approx(theirs[key], rel=0.25), (key, ours, theirs)
