@@ -6,8 +6,9 @@ emulator with the same mission, law and command, the law configured as it was th
 (tests/fixtures/px4/flights/missions). The figures are computed from both sides' ticks.csv by
 the same code (sim.fit.flight_metrics) and compared as fleet means (the mean over the four
 vehicles): the mean and RMS of the commanded acceleration's norm within 25 % of PX4's, the
-RMSE after 10 s within 25 % above and 35 % below (RMSE_BOUNDS says why). Final errors are one sample each of a process that wanders by as much as it is
-large (docs/px4-conformance.md, "Flights"): they are compared in the table, not asserted.
+RMSE after 10 s within 25 % above and 35 % below (RMSE_BOUNDS says why). Final errors are one
+sample each of a process that wanders by as much as it is large (docs/px4-conformance.md,
+"Flights"): they are compared in the table, not asserted.
 
 The paper law's RMSE is the exception the docs explain: its only position feedback is the
 switching term k2 sgn(e_hat), 2 m/s^2, against SIH's drag of 2 m/s^2 at the helix's 2 m/s, so
