@@ -87,7 +87,7 @@ def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     p.add_argument(
         "--wind",
-        type=float,
+        type=serve.non_negative,
         default=0.0,
         metavar="SIGMA",
         help="gusts: sigma of an external acceleration (m/s^2, 2 s correlation); default 0",
@@ -116,9 +116,6 @@ def study(args: argparse.Namespace, console: Console) -> int:
 
     if args.duration is not None and args.duration <= 0:
         console.print("[red]--duration: expected a positive number of seconds")
-        return 2
-    if not args.wind >= 0:
-        console.print("[red]--wind: expected a gust sigma >= 0 (m/s^2)")
         return 2
     if args.control_rate is not None and args.control_rate <= 0:
         console.print("[red]--control-rate: expected a positive rate in Hz")

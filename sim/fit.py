@@ -28,12 +28,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs.frames import euler_to_quaternion, quaternion_to_euler, wrap_pi
+from gcs.report import AFTER_S
 
 FloatArray = NDArray[np.float64]
 Window = tuple[float, float]
 
 FIXTURES = Path(__file__).resolve().parents[1] / "tests" / "fixtures" / "px4" / "flights"
-AFTER_S = 10.0  # report.json's "after 10 s" (gcs.report.AFTER_S)
 AIRBORNE_M = 0.5  # truth height above the first truth sample that counts as airborne
 
 

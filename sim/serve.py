@@ -53,7 +53,7 @@ def _port(text: str) -> int:
     return int(text)
 
 
-def _non_negative(text: str) -> float:
+def non_negative(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -141,7 +141,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--noise",
-        type=_non_negative,
+        type=non_negative,
         default=None,
         metavar="SIGMA",
         help="white noise on reported position (m) and velocity (m/s), replacing the "
@@ -157,7 +157,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--wind",
-        type=_non_negative,
+        type=non_negative,
         default=0.0,
         metavar="SIGMA",
         help="gust acceleration sigma (m/s^2); default off",
