@@ -138,6 +138,9 @@ class Fleet:
         first ticks are not late; the state is left untouched."""
         opts = self.options
         self._advance(self.x.copy(), self.ref.copy(), self.thrust.copy(), 0, self._gusts.current)
+        # The first tick's control step as it will run (idle demands at boot change nothing a
+        # tick would not), so its kernels compile on the arrays they will really get.
+        self._control(self.tel)
         thrust_to_attitude(np.ones((3, self.n)), np.zeros(self.n))
         zero = np.zeros((3, self.n))
         position_control(zero, zero, zero, zero, zero, zero, zero, opts.control_dt, self._gains)
