@@ -1,4 +1,5 @@
-"""Every benchmark the README quotes, one after the other: ``python -m bench``.
+"""Every benchmark the README quotes, one after the other: ``python -m bench``; one of them:
+``python -m bench sweep`` (core, emulator, gcs, sweep).
 
 Each part prints its own figures; run them in one go so they are measured on the same machine
 state (these 2-core machines are noisy: compare figures from the same run).
@@ -11,12 +12,17 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PARTS = ("core.py", "emulator.py", "gcs.py")
+PARTS = ("core.py", "emulator.py", "gcs.py", "sweep.py")
 
 
-def main() -> int:
+def main(argv: list[str]) -> int:
+    chosen = [f"{name}.py" for name in argv] or list(PARTS)
+    unknown = [c for c in chosen if c not in PARTS]
+    if unknown:
+        print(f"unknown benchmark {unknown[0][:-3]!r}: expected one of core, emulator, gcs, sweep")
+        return 2
     status = 0
-    for part in PARTS:
+    for part in chosen:
         print(f"== bench/{part}", flush=True)
         status |= subprocess.run(
             [sys.executable, str(HERE / part)], cwd=HERE.parent, check=False
@@ -25,4 +31,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

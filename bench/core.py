@@ -23,10 +23,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from gcs.formation import setup_from_mission  # noqa: E402
-from gcs.mission import load_mission  # noqa: E402
-from sim import inner, lockstep, study  # noqa: E402
-from sim.dynamics import airframe, initial_state  # noqa: E402
+from gcs.core.formation import setup_from_mission  # noqa: E402
+from gcs.core.mission import load_mission  # noqa: E402
+from sim import study  # noqa: E402
+from sim.model import inner  # noqa: E402
+from sim.model.dynamics import airframe, initial_state  # noqa: E402
+from sim.study import lockstep  # noqa: E402
 
 MISSIONS = [ROOT / "missions" / f"{m}.toml" for m in ("tetrahedron", "octahedron", "cube")]
 
@@ -64,9 +66,9 @@ def per_step_us(n: int, steps: int) -> float:
     af = airframe(base)
     trace = lockstep.new_trace(steps + 1, n)
     held = np.zeros((4, n))
-    lockstep.advance(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, 1, 1e-3, 1, trace)
+    lockstep.run_steps(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, 1, 1e-3, 1, trace)
     t0 = time.perf_counter()
-    lockstep.advance(
+    lockstep.run_steps(
         setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, steps, 1e-3, 1, trace
     )
     return (time.perf_counter() - t0) / steps * 1e6

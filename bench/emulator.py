@@ -8,6 +8,9 @@ this script holds open (and does not read: the kernel drops what overflows, as a
   within 2 % over 8 s), with PX4's default streams, and with the streams trimmed by
   SET_MESSAGE_INTERVAL to HEARTBEAT + LOCAL_POSITION_NED + ATTITUDE at 50 Hz as a GCS does;
 * the real-time factor of 8 vehicles with default streams at ``--speed max``;
+* the CPU share of one core the emulator takes for the cube mission (8 vehicles, ``--speed 1``,
+  default streams) without PX4 SITL's GCS link and with it (to a second socket held open here),
+  at PX4's normal-mode rates and with SITL's 50 Hz raises;
 * memory per vehicle: resident set of a 201-vehicle process minus a 1-vehicle one, per vehicle.
 """
 
@@ -27,6 +30,8 @@ from pymavlink.dialects.v20 import common as mav
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MAX_VEHICLES = 254  # MAVLink system ids 1..254 (255 is the ground station's)
 GCS_PORT, VEHICLE_PORT = 34540, 34580
+QGC_PORT, GCS_LINK_PORT = 34550, 34570  # where the GCS link sends, what it binds
+CUBE = os.path.join(ROOT, "missions", "cube.toml")
 TRIMMED_US = {
     mav.MAVLINK_MSG_ID_HEARTBEAT: 1_000_000,
     mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20_000,
@@ -41,15 +46,21 @@ def _gcs_socket() -> socket.socket:
     return s
 
 
-def _start(n: int, speed: str, duration: float, ideal: bool = False) -> subprocess.Popen[str]:
+def _start(
+    n: int | str, speed: str, duration: float, ideal: bool = False, gcs_link: str | None = None
+) -> subprocess.Popen[str]:
+    """``n`` vehicles, or the vehicles of the mission file ``n``; the GCS link (to ``QGC_PORT``)
+    only with ``gcs_link``, the name of its stream set (``px4.GCS_LINK_STREAM_SETS``)."""
+    who = ["--mission", n] if isinstance(n, str) else ["--vehicles", str(n)]
+    link = ["--gcs-link-port", str(QGC_PORT), "--gcs-link-local-port", str(GCS_LINK_PORT)]
+    link += ["--gcs-link-rates", str(gcs_link)]
     args = [
         sys.executable,
         "-m",
         "sim",
         "serve",
         "--exit-with-parent",
-        "--vehicles",
-        str(n),
+        *who,
         "--speed",
         speed,
         "--duration",
@@ -61,6 +72,7 @@ def _start(n: int, speed: str, duration: float, ideal: bool = False) -> subproce
         "--remote-port-max",
         str(GCS_PORT),
         *(["--ideal"] if ideal else []),
+        *(link if gcs_link is not None else ["--no-gcs-link"]),
     ]
     proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
@@ -141,6 +153,31 @@ def max_realtime_vehicles(trimmed: bool, start: int) -> int:
     return lo
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_share(gcs_link: str | None, seconds: float = 20.0) -> float:
+    """Share of one core ``sim serve`` takes serving the cube mission in real time, from its
+    banner on (the start-up's compilation excluded)."""
+    gcs, qgc = _gcs_socket(), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    qgc.bind(("127.0.0.1", QGC_PORT))
+    try:
+        proc = _start(CUBE, "1", seconds + 30.0, gcs_link=gcs_link)
+        start, cpu = time.monotonic(), _cpu_s(proc.pid)
+        time.sleep(seconds)  # a benchmark: the figure is the CPU over this wall time
+        share = (_cpu_s(proc.pid) - cpu) / (time.monotonic() - start)
+        proc.terminate()
+        proc.communicate(timeout=30)
+    finally:
+        gcs.close()
+        qgc.close()
+    return share
+
+
 def rss_kib(n: int) -> int:
     gcs = _gcs_socket()
     try:
@@ -166,6 +203,12 @@ def main() -> None:
     print(
         f"real-time factor, 8 vehicles, default streams, --speed max: {factor:.1f}x "
         f"(--ideal, the same run: {ideal:.1f}x)"
+    )
+    without, normal, sitl = cpu_share(None), cpu_share("normal"), cpu_share("sitl")
+    print(
+        f"CPU of one core, cube (8 vehicles) in real time: {100 * without:.0f} % without the GCS "
+        f"link, {100 * normal:.0f} % with it (normal mode, the default), {100 * sitl:.0f} % with "
+        "SITL's 50 Hz raises"
     )
     per_vehicle = (rss_kib(201) - rss_kib(1)) / 200
     print(f"memory per vehicle (RSS):                                {per_vehicle:.0f} KiB")

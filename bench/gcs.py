@@ -39,13 +39,13 @@ from pymavlink.dialects.v20 import common as mavlink
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from gcs.codec import PeerCodec  # noqa: E402
+from gcs.core.formation import Formation  # noqa: E402
+from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.fleet import Fleet  # noqa: E402
-from gcs.formation import Formation  # noqa: E402
-from gcs.link import Link  # noqa: E402
-from gcs.mission import Mission, load_mission, parse_mission  # noqa: E402
+from gcs.mavlink.codec import PeerCodec  # noqa: E402
+from gcs.mavlink.link import Link  # noqa: E402
+from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
-from gcs.urls import parse_url  # noqa: E402
 
 RATE_HZ = 50.0
 
@@ -69,7 +69,7 @@ def flying_sequence(mission: Mission) -> Sequence:
     """A sequence already in the formation phase with every vehicle commanded."""
     fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
     fleet.place(use_geodetic=False)
-    seq = Sequence.for_mission(mission.with_duration(1e9), fleet)
+    seq = Sequence.for_mission(mission.with_duration(86400.0), fleet)  # the longest allowed
     seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
     for vehicle in fleet.vehicles:
         vehicle.commanded = True

@@ -16,23 +16,27 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Literal
 
 from rich.console import Console
 
-from gcs import __version__
+from gcs import __version__, budget, figures, flightlog, mission_tool, plot
+from gcs.budget import BudgetError
 from gcs.bundled import missions_dir
-from gcs.codec import load_signing_key
-from gcs.mission import Mission, MissionError, load_mission
+from gcs.core.mission import LAWS, Mission, MissionError, load_mission
+from gcs.mavlink import px4
+from gcs.mavlink.codec import load_signing_key
+from gcs.mavlink.urls import LinkError, parse_url
 from gcs.report import report_table
 from gcs.setpoints import COMMAND_KINDS
-from gcs.station import Options, Station
-from gcs.urls import LinkError, parse_url
+from gcs.station import Options, Station, link_capacity
 
 DEFAULT_DEMO_MISSION = missions_dir() / "cube.toml"
 EMULATOR_START_S = 600.0  # a cold numba cache on a slow machine; a warm start takes ~2 s
 READY = re.compile(rb"sim serve: \d+ vehicles")  # the emulator's banner once it serves
-LAWS = ("paper", "literal", "improved")
+PIPE_WIDTH = 120  # the report table's width in a pipe or a log (rich's default is 80)
+# Exit codes: the outcome of the flight (docs/gcs.md, "Outcomes"); 2 is a usage error.
+EXIT_CODES = {"ok": 0, "failed": 1, "error": 1, "degraded": 3, "aborted": 130}
 
 
 class UsageError(Exception):
@@ -68,6 +72,36 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-arm", action="store_true", help="connect, check and stream; never arm")
     p.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key")
     p.add_argument("--no-status", action="store_true", help="no live status table")
+    p.add_argument(
+        "--no-plot", action="store_true", help="no figures at the end (python -m gcs plot LOGDIR)"
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="also print the report as JSON on stdout (it is always in LOGDIR/report.json)",
+    )
+    p.add_argument(
+        "--link-bps",
+        type=_positive,
+        metavar="BPS",
+        help="capacity of a slow link all vehicles share, bit/s (a 57600-baud radio: 57600); "
+        "the control rate is lowered to what it carries, or the flight refused (a serial URL's "
+        "baud rate is used unasked)",
+    )
+    p.add_argument(
+        "--streams",
+        choices=("px4", "minimal"),
+        help="px4: PX4's streams minus the fast ones never read (default); minimal: the state "
+        "and 1 Hz health only (the default on a slow link)",
+    )
+    p.add_argument(
+        "--second-path",
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also take a vehicle's packets from this address (the same vehicles behind "
+        "mavlink-router); otherwise a vehicle is pinned to where its first heartbeat came from",
+    )
 
 
 def _add_connect(p: argparse.ArgumentParser, help_text: str) -> None:
@@ -80,15 +114,16 @@ def build_parser() -> argparse.ArgumentParser:
         description="Ground station flying PX4 multirotors in formation over MAVLink.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="cmd", required=True, metavar="{fly,demo}")
+    sub = parser.add_subparsers(dest="cmd", required=True, metavar="{fly,demo,plot,mission}")
 
     fly = sub.add_parser("fly", help="fly a mission file against PX4 vehicles (SITL or real)")
     fly.add_argument("mission", type=Path, help="mission file (missions/*.toml)")
     _add_connect(
         fly,
         "udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT, tcpin://HOST:PORT or "
-        "serial:///dev/DEVICE[:BAUD] (MAVSDK's spellings); repeatable "
-        "(default: udpin://127.0.0.1:14540+i for vehicle i, PX4 SITL's layout)",
+        "serial:///dev/DEVICE[:BAUD] (serial://COMn[:BAUD] on Windows; MAVSDK's spellings); "
+        f"repeatable (default: udpin://127.0.0.1:{px4.API_REMOTE_PORT_BASE}+i for vehicle i, "
+        "PX4 SITL's layout)",
     )
     fly.add_argument(
         "--time-scale",
@@ -115,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_connect(
         demo,
         "where the GCS listens, as for fly; with --sim-arg=--remote-port=P the emulator sends "
-        "there instead of PX4 SITL's 14540+i",
+        f"there instead of PX4 SITL's {px4.API_REMOTE_PORT_BASE}+i",
     )
     demo.add_argument(
         "--no-study",
@@ -130,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra argument for `python -m sim serve` (repeatable, e.g. --sim-arg=--seed=3)",
     )
     _add_flight_options(demo)
+    plot.configure(sub)
+    mission_tool.configure(sub)
     return parser
 
 
@@ -141,7 +178,7 @@ def _options(
     for url in urls:
         parse_url(url)  # refuse a bad URL before anything starts
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    return Options(
+    options = Options(
         urls=urls,
         command=args.command or mission.gcs.command,
         rate_hz=args.rate or mission.gcs.rate_hz,
@@ -151,7 +188,21 @@ def _options(
         time_scale=time_scale,
         vehicle_clock=vehicle_clock,
         live=not args.no_status,
+        link_bps=args.link_bps,
+        streams=args.streams,
+        second_paths=[_host_port(text) for text in args.second_path],
     )
+    capacity = link_capacity(options)
+    if capacity is not None:  # refuse a link too slow before anything starts
+        budget.plan(mission.n, capacity, options.rate_hz, options.command, key is not None)
+    return options
+
+
+def _host_port(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--second-path {text!r}: expected HOST:PORT, e.g. 127.0.0.1:5760")
+    return host, int(port)
 
 
 async def _fly(mission: Mission, options: Options, console: Console) -> dict[str, Any]:
@@ -250,9 +301,9 @@ def _beside_the_study(
     ``px4`` conditions, the error as the vehicles' estimates report it, as the flight measures
     it; with ``--sim-arg=--ideal``, the idealised vehicle's attitude loop and the truth. Added
     to the report beside the flight's."""
-    from sim import study
+    from sim.study import runner as study
 
-    conditions = "paper" if ideal else "px4"
+    conditions: Literal["paper", "px4"] = "paper" if ideal else "px4"
     console.print(f"the offline study of the same mission ({conditions} conditions) ...")
     run = study.run(mission, attitude_loop="ideal" if ideal else None, conditions=conditions)
     key = "pos_rmse_m" if ideal else "seen_pos_rmse_m"
@@ -266,21 +317,60 @@ def _beside_the_study(
 
 
 def _print_report(report: dict[str, Any], console: Console) -> None:
-    print(json.dumps(report, indent=2))
     console.print(report_table(report))
     if report.get("failure"):
         console.print(f"[bold red]flight failed: {report['failure']}[/]")
+    for sysid, why in report.get("reasons", {}).items():
+        console.print(f"[yellow]vehicle {sysid}: {'; '.join(why)}[/]")
+
+
+def _keep_mission(path: Path, log_dir: Path, overrides: list[str]) -> None:
+    """The mission file beside the flight's logs (``gcs plot`` reads its edges and range)."""
+    log_dir.mkdir(parents=True, exist_ok=True)
+    head = f"# {path}, as flown by python -m gcs"
+    head += f" with {' '.join(overrides)}\n" if overrides else "\n"
+    (log_dir / flightlog.MISSION).write_text(head + path.read_text())
+
+
+def _figures(log_dir: Path, console: Console) -> str:
+    """The flight's figures (``gcs plot``); what the last line says about them."""
+    try:
+        plot.write_figures(flightlog.load(log_dir), log_dir)
+    except (figures.FiguresUnavailable, flightlog.FlightLogError) as exc:
+        console.print(f"[yellow]no figures: {exc}[/]")
+        return "logs and report"
+    return "logs, figures and report"
+
+
+def _plot(args: argparse.Namespace) -> int:
+    try:
+        paths = plot.run(args)
+    except (flightlog.FlightLogError, figures.FiguresUnavailable) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    console = Console(stderr=True)
+    if args.cmd == "plot":
+        return _plot(args)
+    if args.cmd == "mission":
+        return mission_tool.run(args, argv)
+    # soft_wrap: a long line stays one line in a log or a pipe (rich wraps at 80 columns there).
+    console = Console(stderr=True, soft_wrap=True)
+    if not console.is_terminal:
+        console.width = PIPE_WIDTH
     try:
         mission = load_mission(args.mission).with_law(args.law)
         demo = args.cmd == "demo"
         scale = args.speed if demo else args.time_scale
         # The bundled emulator runs every vehicle on one clock: follow it, even when it lags.
         options = _options(args, mission, scale, demo or args.clock == "vehicle")
+        assert options.log_dir is not None
+        _keep_mission(args.mission, options.log_dir, [f"--law {args.law}"] if args.law else [])
         if demo:
             coro = _demo(mission, args.mission, options, args.speed, args.sim_arg, console)
         else:
@@ -293,17 +383,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         if demo and not args.no_study and comparable and mission.gcs.assign != "discovery":
             _beside_the_study(report, mission, "--ideal" in args.sim_arg, console)
             (options.log_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    except (MissionError, LinkError, UsageError) as exc:
+    except (MissionError, LinkError, UsageError, BudgetError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    if args.json:
+        print(json.dumps(report, indent=2))
     _print_report(report, console)
-    console.print(f"logs and report in {options.log_dir}")
-    if report["outcome"] == "aborted":
-        return 130
-    return 0 if report["outcome"] == "ok" else 1
+    kept = "logs and report" if args.no_plot else _figures(options.log_dir, console)
+    style = {"ok": "bold green", "degraded": "bold yellow"}.get(report["outcome"], "bold red")
+    console.print(f"[{style}]{report['outcome']}[/]: {kept} in {options.log_dir}")
+    return EXIT_CODES.get(report["outcome"], 1)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,11 @@
   drives all its vehicles from one clock (the bundled one does). Rates, timeouts and the
   formation clock then follow emulator time even when the emulator falls behind its ``--speed``
   on a loaded machine. If every vehicle falls silent, time goes on at ``scale`` after
-  ``stall_s``, so timeouts still fire.
+  ``stall_s``, so timeouts still fire. No single packet can move it: a time further ahead than
+  the clock could have run since the last sample (:data:`MAX_AHEAD_S` beyond it) is an outlier,
+  counted in ``rejected`` and not used, unless :data:`CONFIRM_SAMPLES` consecutive samples agree
+  on the new offset between vehicle and wall time (the emulator restarted, ahead). Times behind
+  the clock (a vehicle that rebooted) are never followed backwards.
 
 Both offer ``now()``, ``observe(msg)`` and ``await wait_until(t)``; the schedule in
 :mod:`gcs.station` uses nothing else.
@@ -27,6 +31,7 @@ class WallClock:
     def __init__(self, scale: float = 1.0) -> None:
         self.scale = scale
         self.t0 = time.monotonic()
+        self.rejected = 0  # it reads no vehicle time, so it rejects none
 
     def now(self) -> float:
         return (time.monotonic() - self.t0) * self.scale
@@ -41,6 +46,13 @@ class WallClock:
         return (time.monotonic() - wall) * 1000.0
 
 
+# How far ahead of the time the clock could have reached a sample may be: the bundled emulator
+# catches up by batching up to 10 control ticks (0.2 s) when it fell behind.
+MAX_AHEAD_S = 0.5
+# Consecutive outliers that agree with each other (offsets within MAX_AHEAD_S) that move it.
+CONFIRM_SAMPLES = 25
+
+
 class VehicleClock:
     """The vehicles' ``time_boot_ms`` (seconds), extrapolated at ``scale`` when all are silent."""
 
@@ -49,6 +61,9 @@ class VehicleClock:
         self.stall_s = stall_s
         self.t_vehicle = 0.0
         self.w_vehicle = time.monotonic()
+        self.rejected = 0  # samples too far ahead, not followed
+        self._started = False
+        self._candidate: tuple[float, int] | None = None  # (vehicle - wall offset, agreeing)
         self._event = asyncio.Event()
 
     def now(self) -> float:
@@ -57,10 +72,28 @@ class VehicleClock:
 
     def observe(self, msg: mavlink.MAVLink_message) -> None:
         t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None and t_ms / 1000.0 > self.t_vehicle:
-            self.t_vehicle = t_ms / 1000.0
-            self.w_vehicle = time.monotonic()
-            self._event.set()
+        if t_ms is None:
+            return
+        t, wall = t_ms / 1000.0, time.monotonic()
+        if t <= self.t_vehicle:
+            return
+        reachable = self.t_vehicle + (wall - self.w_vehicle) * self.scale + MAX_AHEAD_S
+        if self._started and t > reachable and not self._confirmed(t - wall * self.scale):
+            self.rejected += 1
+            return
+        self._started, self._candidate = True, None
+        self.t_vehicle, self.w_vehicle = t, wall
+        self._event.set()
+
+    def _confirmed(self, offset: float) -> bool:
+        """Whether an outlier with this vehicle-minus-wall ``offset`` is the last of
+        CONFIRM_SAMPLES consecutive ones that agree."""
+        if self._candidate is not None and abs(offset - self._candidate[0]) <= MAX_AHEAD_S:
+            agreeing = self._candidate[1] + 1
+        else:
+            agreeing = 1
+        self._candidate = (offset, agreeing)
+        return agreeing >= CONFIRM_SAMPLES
 
     async def wait_until(self, t: float) -> float:
         """Wait until vehicle time reaches ``t``; returns how late, in vehicle milliseconds."""

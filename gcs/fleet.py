@@ -3,16 +3,40 @@
 Slots map to MAVLink system ids as the mission says (``[gcs] sysids``, default slot i -> i + 1), or
 in order of discovery (``assign = "discovery"``: the first N autopilots heard take slots 0..N-1).
 One link may carry several vehicles; they are told apart by system id only.
+
+**Pinning.** A vehicle's path (the link and the address it speaks from) is fixed by its first
+autopilot HEARTBEAT, as PX4 fixes its partner: the same system id from any other path is counted
+as spoofed and ignored, and nothing of a vehicle is taken before that heartbeat. Declared second
+paths (``second_paths``: e.g. the same vehicles again behind mavlink-router) are taken too. A
+vehicle silent long enough to be lost may be pinned again by a heartbeat from a new path (a
+restarted SITL instance, a radio that came back through another port), with a notice.
+What was dropped is counted per peer address and kind, in bounded memory.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections import Counter
+from collections.abc import Hashable
+from typing import NamedTuple, TypedDict, Unpack
 
 import numpy as np
 
-from gcs import frames, placement
-from gcs.vehicle import Vehicle
+from gcs import placement
+from gcs.core import frames
+from gcs.mavlink.codec import Addr
+from gcs.vehicle import Streams, Vehicle
+
+# Where a vehicle's packets come from: (the link, the remote address, or None on a stream link,
+# whose one peer changes address with every reconnection).
+Path = tuple[Hashable, Addr | None]
+# Drop counters keep at most this many (peer, kind) keys; the rest add up under "other" (one
+# key more per kind).
+MAX_DROP_KEYS = 256
+OTHER_PEER: Addr = ("other", 0)
+
+UNKNOWN_SYSID = "unknown system id"
+SPOOFED = "spoofed system id"
+BEFORE_HEARTBEAT = "before its heartbeat"
 
 
 class FleetState(NamedTuple):
@@ -25,11 +49,30 @@ class FleetState(NamedTuple):
     sampled_at: np.ndarray  # (N,) when each state arrived (GCS clock), NaN if none
 
 
+class VehicleOptions(TypedDict, total=False):
+    """What a :class:`Fleet` passes on to each :class:`Vehicle`: its fields of the same names."""
+
+    stale_after_s: float
+    command_timeout_s: float
+    command_attempts: int
+    param_period_s: float
+    lost_after_s: float
+    gcs_sysid: int
+    state_rate_hz: float
+    streams: Streams
+    command_window: int | None
+    max_position_m: float
+
+
 class Fleet:
     """N vehicle state machines in slot order, and the placement of their local frames."""
 
     def __init__(
-        self, n: int, sysids: list[int] | None, initial_positions: np.ndarray, **vehicle_kw: float
+        self,
+        n: int,
+        sysids: list[int] | None,
+        initial_positions: np.ndarray,
+        **vehicle_kw: Unpack[VehicleOptions],
     ) -> None:
         self.n = n
         self.initial_positions = np.asarray(initial_positions, dtype=float)
@@ -42,19 +85,50 @@ class Fleet:
                 self._add(sysid, slot)
         self.offsets = np.zeros((3, n))
         self.placement: str | None = None
+        self.paths: dict[int, Path] = {}  # pinned path per system id
+        self.second_paths: set[Addr] = set()
+        self.dropped: Counter[tuple[Addr, str]] = Counter()
+        self.repinned: list[str] = []  # notices of vehicles pinned again, for the operator
 
     def _add(self, sysid: int, slot: int) -> Vehicle:
-        vehicle = Vehicle(sysid, slot, **self._vehicle_kw)  # type: ignore[arg-type]
+        vehicle = Vehicle(sysid, slot, **self._vehicle_kw)
         self.slots[slot] = vehicle
         self.by_sysid[sysid] = vehicle
         return vehicle
 
-    def vehicle_for(self, sysid: int, is_autopilot_heartbeat: bool) -> Vehicle | None:
-        """The vehicle of ``sysid``; in discovery mode a new autopilot takes the next free slot."""
+    def admit(self, sysid: int, is_autopilot_heartbeat: bool, path: Path) -> Vehicle | str:
+        """The vehicle whose message this is, or why it is dropped (counted in :attr:`dropped`
+        under the path's address): :data:`UNKNOWN_SYSID`, :data:`SPOOFED` or
+        :data:`BEFORE_HEARTBEAT`. In discovery mode a new autopilot takes the next free slot."""
         vehicle = self.by_sysid.get(sysid)
         if vehicle is None and self.discovery and is_autopilot_heartbeat and None in self.slots:
             vehicle = self._add(sysid, self.slots.index(None))
-        return vehicle
+        if vehicle is None:
+            return self._drop(path, UNKNOWN_SYSID)
+        pinned = self.paths.get(sysid)
+        if pinned is None or (vehicle.lost and is_autopilot_heartbeat and pinned != path):
+            if not is_autopilot_heartbeat:
+                return self._drop(path, BEFORE_HEARTBEAT)
+            if pinned is not None:
+                self.repinned.append(
+                    f"vehicle {sysid}: heard again from {_where(path)} after it was lost "
+                    f"on {_where(pinned)}; following it there"
+                )
+            self.paths[sysid] = path
+            return vehicle
+        if pinned == path or path[1] in self.second_paths:
+            return vehicle
+        return self._drop(path, SPOOFED)
+
+    def _drop(self, path: Path, kind: str) -> str:
+        key = (path[1] or OTHER_PEER, kind)
+        if key not in self.dropped and len(self.dropped) >= MAX_DROP_KEYS:
+            key = (OTHER_PEER, kind)
+        self.dropped[key] += 1
+        return kind
+
+    def dropped_by_kind(self, kind: str) -> int:
+        return sum(n for (_, k), n in self.dropped.items() if k == kind)
 
     @property
     def vehicles(self) -> list[Vehicle]:
@@ -88,3 +162,8 @@ class Fleet:
         v = frames.enu_ned(ned_v.T).T
         eta = frames.euler_enu_ned(att.T).T
         return FleetState(p, v, eta, fresh, sampled)
+
+
+def _where(path: Path) -> str:
+    addr = path[1]
+    return "the stream link" if addr is None else f"{addr[0]}:{addr[1]}"

@@ -5,7 +5,7 @@ Every PX4 instance reports LOCAL_POSITION_NED relative to its own origin (FACTS.
 so that slot 0's local origin sits at slot 0's initial (x, y) on the ground. The others follow
 
 * from geodetic origins (the default, when every vehicle reported one): the horizontal NED offset
-  of each origin from slot 0's, by PX4's azimuthal-equidistant projection (:mod:`gcs.frames`);
+  of each origin from slot 0's, by PX4's azimuthal-equidistant projection (:mod:`gcs.core.frames`);
 * from the mission (the fallback): each vehicle's origin at its own initial (x, y), which is
   where PX4 SITL and the bundled emulator put a vehicle started at its initial position.
 
@@ -20,7 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gcs import frames
+from gcs.core import frames
 
 Origin = tuple[float, float, float]
 

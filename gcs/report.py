@@ -18,13 +18,9 @@ from typing import IO, Any
 import numpy as np
 from rich.table import Table
 
+from gcs.core.metrics import AFTER_S, FINAL_WINDOW_S
 from gcs.fleet import Fleet
 from gcs.sequence import Phase, Tick
-
-AFTER_S = 10.0
-# The settled error: the mean error vector over the formation's last second, so that one sample
-# of the estimate's 0.1 m wander does not decide it (final_pos_err_m is that last sample).
-FINAL_WINDOW_S = 1.0
 
 
 class Recorder:
@@ -69,7 +65,11 @@ class Recorder:
         if tick.target is not None:
             err = np.linalg.norm(tick.p - tick.target, axis=0)
             self.error = err
-        if tick.phase == Phase.FORMATION and tick.formation_t is not None:
+        if (
+            tick.phase == Phase.FORMATION
+            and tick.formation_t is not None
+            and tick.target is not None
+        ):
             ok = tick.active & np.isfinite(err)
             e2 = np.where(ok, err, 0.0) ** 2
             self.sq += e2
@@ -78,7 +78,6 @@ class Recorder:
                 self.sq_after += e2
                 self.count_after += ok
             self.final = np.where(ok, err, self.final)
-            assert tick.target is not None
             self._last.append((tick.formation_t, tick.p - tick.target, ok))
             while self._last and self._last[0][0] < tick.formation_t - FINAL_WINDOW_S:
                 self._last.popleft()

@@ -1,29 +1,44 @@
 """The flight sequence as a sans-I/O state machine, one :meth:`Sequence.tick` per control tick.
 
-CONNECT   every vehicle's heartbeat, pre-arm health (SYS_STATUS PREARM_CHECK), position and
-          attitude, hover thrust (attitude command), geodetic origin (or the mission's offsets)
-STREAM    ground-idle setpoints (20 Hz) for at least ``stream_s`` (PX4 refuses to arm in
-          OFFBOARD until setpoints arrive, FACTS.md)
-OFFBOARD  DO_SET_MODE(1, 6) to all, until every heartbeat says OFFBOARD
-ARM       ARM (400, p1 = 1), retried while PX4 answers TEMPORARILY_REJECTED, to the vehicles
-          that fly to their initial positions (to all if every one starts on the ground)
-GOTO      each airborne vehicle flies to its initial position (Tables 3-5) under PX4's own
-          position controller: position setpoints in its local frame, moving from where it
-          stood towards the goal at ``goto_speed_mps`` (PX4 would otherwise fly a step at
-          MPC_XY_VEL_MAX). It has arrived once it stays within ``goto_tolerance_m`` for
-          ``goto_dwell_s`` (an estimate wanders 0.2-0.3 m, FACTS.md: no all-at-once box; the
-          formation law closes what is left);
-          vehicles whose initial height is ~0 stay on the ground, disarmed, on the setpoint
-          stream
-ARM       (again, only if some stayed on the ground) arm those now: PX4 disarms a vehicle
-          armed on the ground for COM_DISARM_PRFLT without taking off; the others hold
-FORMATION the formation law at ``rate_hz`` for the mission's duration; the formation clock
-          starts at 0 here
-LAND      NAV_LAND to every vehicle still commanded, until all of them are disarmed
+Every phase has its own small handler: ``_enter_PHASE`` (what is sent once, on entry) and
+``_tick_PHASE`` (what one control tick does; it returns the :class:`Event` that ends the phase,
+if one happened). Which event leads where is :data:`TRANSITIONS`, the one place that says so:
+
+CONNECT        every vehicle's heartbeat, pre-arm health (SYS_STATUS PREARM_CHECK), position
+               and attitude, hover thrust (attitude command), geodetic origin (or the
+               mission's offsets)
+STREAM         ground-idle setpoints (20 Hz) for at least ``stream_s`` (PX4 refuses to arm in
+               OFFBOARD until setpoints arrive, FACTS.md); ``--no-arm`` ends here
+OFFBOARD       DO_SET_MODE(1, 6) to all, until every heartbeat says OFFBOARD
+ARM            ARM (400, p1 = 1), retried while PX4 answers TEMPORARILY_REJECTED, to the
+               vehicles that fly to their initial positions (to all if all start on the ground)
+GOTO           each airborne vehicle flies to its initial position (Tables 3-5) under PX4's
+               own position controller: position setpoints in its local frame, moving from
+               where it stood towards the goal at ``goto_speed_mps`` (PX4 would otherwise fly a
+               step at MPC_XY_VEL_MAX). It has arrived once it stays within
+               ``goto_tolerance_m`` for ``goto_dwell_s`` (an estimate wanders 0.2-0.3 m,
+               FACTS.md: no all-at-once box; the formation law closes what is left); vehicles
+               whose initial height is ~0 stay on the ground, disarmed, on the setpoint stream
+ARM_ON_GROUND  only if some stayed on the ground: arm those now (PX4 disarms a vehicle armed on
+               the ground for COM_DISARM_PRFLT without taking off); the others hold
+FORMATION      the formation law at ``rate_hz`` for the mission's duration; the formation
+               clock starts at 0 on the tick the phase is entered, which flies it
+               (:data:`FLIES_ON_ENTRY`)
+LAND           NAV_LAND to every vehicle still ours, until each is disarmed or lost
 DONE / FAILED
 
-Every step has a timeout; a failure names the vehicle and the step, and lands whoever is armed.
-:meth:`Sequence.abort` (Ctrl-C) lands everyone from any airborne step.
+Every step has a timeout; a failure names the vehicle and the step (:attr:`Sequence.failure`)
+and lands whoever may be armed. :meth:`Sequence.abort` (Ctrl-C) lands everyone from any
+airborne step. A vehicle whose link is lost is given up in every step, landing included: once
+every vehicle is landed or lost the sequence ends, naming the lost ones. The safety layer is
+:class:`gcs.setpoints.Guard`; every setpoint then passes :func:`gcs.setpoints.refusal` last: a
+refused one is replaced by :func:`gcs.setpoints.hold`, and a vehicle refused for
+``refused_land_s`` on end is landed.
+
+:meth:`Sequence.verdict` says how the flight went: ``ok`` only when every vehicle stayed
+commanded and inside the fence, no setpoint was refused, and all ended landed and disarmed;
+``degraded`` when the formation flew to its end but not so; ``failed`` otherwise, each with the
+reasons per vehicle.
 """
 
 from __future__ import annotations
@@ -31,20 +46,19 @@ from __future__ import annotations
 import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, placement, px4, setpoints
+from gcs import inputs, placement, setpoints
+from gcs.core import frames
+from gcs.core.formation import Formation
+from gcs.core.mission import Mission
 from gcs.fleet import Fleet, FleetState
-from gcs.formation import Commands, Formation
-from gcs.mission import Mission
-from gcs.setpoints import CommandKind, SafetyLimits
+from gcs.mavlink import px4
+from gcs.setpoints import CommandKind, Guard, SafetyLimits
 from gcs.vehicle import Vehicle
-
-DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
-ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
 
 class Phase(enum.Enum):
@@ -53,13 +67,57 @@ class Phase(enum.Enum):
     OFFBOARD = "offboard"
     ARM = "arm"
     GOTO = "goto"
+    ARM_ON_GROUND = "arm-on-ground"
     FORMATION = "formation"
     LAND = "land"
     DONE = "done"
     FAILED = "failed"
 
 
-AIRBORNE = (Phase.OFFBOARD, Phase.ARM, Phase.GOTO, Phase.FORMATION)
+class Event(enum.Enum):
+    READY = "every vehicle connected, the shared frame placed"
+    STREAMED = "setpoints streamed for stream_s"
+    CHECKED = "setpoints streamed, --no-arm"
+    IN_OFFBOARD = "every vehicle in OFFBOARD"
+    ARMED = "every vehicle to arm armed"
+    ARRIVED = "every airborne vehicle at its initial position"
+    ARRIVED_SOME_ON_GROUND = "arrived, and some wait on the ground to be armed"
+    FLOWN = "the formation's duration flown"
+    LANDED = "every vehicle disarmed or lost"
+    FAIL = "a step failed (Sequence.failure says which)"
+    ABORT = "Ctrl-C"
+
+
+AIRBORNE = frozenset({Phase.OFFBOARD, Phase.ARM, Phase.GOTO, Phase.ARM_ON_GROUND, Phase.FORMATION})
+
+# The state machine: (phase, event) -> next phase. A failure or Ctrl-C lands everyone from an
+# airborne phase; before that a failure ends the flight, Ctrl-C ends it without a failure.
+TRANSITIONS: dict[tuple[Phase, Event], Phase] = {
+    (Phase.CONNECT, Event.READY): Phase.STREAM,
+    (Phase.STREAM, Event.STREAMED): Phase.OFFBOARD,
+    (Phase.STREAM, Event.CHECKED): Phase.DONE,
+    (Phase.OFFBOARD, Event.IN_OFFBOARD): Phase.ARM,
+    (Phase.ARM, Event.ARMED): Phase.GOTO,
+    (Phase.GOTO, Event.ARRIVED): Phase.FORMATION,
+    (Phase.GOTO, Event.ARRIVED_SOME_ON_GROUND): Phase.ARM_ON_GROUND,
+    (Phase.ARM_ON_GROUND, Event.ARMED): Phase.FORMATION,
+    (Phase.FORMATION, Event.FLOWN): Phase.LAND,
+    (Phase.LAND, Event.LANDED): Phase.DONE,
+    (Phase.LAND, Event.FAIL): Phase.FAILED,
+    **{(p, Event.FAIL): Phase.LAND for p in AIRBORNE},
+    **{(p, Event.ABORT): Phase.LAND for p in AIRBORNE},
+    **{(p, Event.FAIL): Phase.FAILED for p in (Phase.CONNECT, Phase.STREAM)},
+    **{(p, Event.ABORT): Phase.DONE for p in (Phase.CONNECT, Phase.STREAM)},
+}
+FINAL = frozenset({Phase.DONE, Phase.FAILED})
+# Phases whose first tick runs on the tick that enters them (the formation clock starts at 0 on
+# the tick the last vehicle arrived).
+FLIES_ON_ENTRY = frozenset({Phase.FORMATION})
+
+Outcome = Literal["ok", "degraded", "failed", "aborted"]
+
+DO_SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 # Initial heights below this stay on the ground during GOTO ("initial z ~ 0").
 GROUND_HEIGHT_M = 0.2
 ARM_RETRY_S = 0.5
@@ -89,10 +147,16 @@ class Config:
     goto_speed_mps: float = 2.0
     land_timeout_s: float = 120.0
     use_geodetic: bool = True
+    refused_land_s: float = 0.5
+    idle_rate_hz: float = IDLE_RATE_HZ  # lower on a slow link
 
 
-# (target positions, accelerations sent, who got a setpoint) of one tick's step.
-_Out = tuple[np.ndarray | None, np.ndarray | None, np.ndarray]
+class Out(NamedTuple):
+    """What one tick's phase sent: target positions, accelerations, who got a setpoint."""
+
+    target: np.ndarray | None
+    accel: np.ndarray | None
+    sent: np.ndarray
 
 
 class Tick(NamedTuple):
@@ -109,15 +173,16 @@ class Tick(NamedTuple):
     sent: np.ndarray
 
 
+Step = tuple[Event | None, Out]
+
+
 @dataclass
 class Sequence:
     """Drives a :class:`Fleet` from connection to landing with a :class:`Formation`."""
 
     fleet: Fleet
     formation: Formation
-    limits: SafetyLimits
-    mass: float
-    g: float
+    guard: Guard
     duration_s: float
     config: Config = field(default_factory=Config)
 
@@ -126,177 +191,141 @@ class Sequence:
     formation_t0: float | None = None
     failure: str | None = None
     aborted: bool = False
+    completed: bool = False  # the formation phase ran its whole duration
     messages: list[str] = field(default_factory=list)
+    refused: dict[int, dict[str, int]] = field(default_factory=dict)  # sysid -> kind -> count
+    # CONNECT: when every vehicle was first ready (the origins get origin_wait_s more).
     _ready_at: float | None = None
-    _tree: bool = True
-    _close: bool = False
-    _arm_tried: dict[int, float] = field(default_factory=dict)
-    _land_sent: dict[int, float] = field(default_factory=dict)
-    _outside: set[int] = field(default_factory=set)
-    _idle_due: float = -np.inf
+    # STREAM: when the first setpoint went out; every phase on the ground: the next idle one.
     _stream_from: float | None = None
+    _idle_due: float = -np.inf
+    # ARM, ARM_ON_GROUND: who is being armed, and when each was last asked.
     _to_arm: set[int] = field(default_factory=set)
-    _late: bool = False
-    _goto_from: np.ndarray | None = None  # (3, N) where each vehicle stood when GOTO began
+    _arm_tried: dict[int, float] = field(default_factory=dict)
+    # GOTO: where each vehicle stood when it began, since when each is within the tolerance,
+    # who has arrived.
+    _goto_from: np.ndarray | None = None
     _goto_since: float | None = None
     _within_since: dict[int, float] = field(default_factory=dict)  # slot -> entered tolerance
     _arrived: set[int] = field(default_factory=set)
-    _p_used: np.ndarray | None = None  # the formation tick's positions, as the law used them
+    # FORMATION: whether the active graph had a spanning tree; this tick's formation time and
+    # the positions the law used, once it flew.
+    _tree: bool = True
+    _flown: tuple[float, np.ndarray] | None = None
+    # LAND and the refusals: when each vehicle was told to land, since when each is refused.
+    _land_sent: dict[int, float] = field(default_factory=dict)
+    _refused_since: dict[int, float] = field(default_factory=dict)
 
     @classmethod
     def for_mission(cls, mission: Mission, fleet: Fleet, config: Config | None = None) -> Sequence:
         """The sequence of ``mission`` over ``fleet``: its law, limits, airframe and duration."""
         v = mission.vehicle
-        return cls(
-            fleet,
-            Formation(mission),
-            SafetyLimits.from_mission(mission.limits),
-            v.mass_kg,
-            v.gravity_mps2,
-            mission.duration_s,
-            config or Config(),
-        )
+        guard = Guard(SafetyLimits.from_mission(mission.limits), v.mass_kg, v.gravity_mps2)
+        return cls(fleet, Formation(mission), guard, mission.duration_s, config or Config())
 
-    def warm_up(self) -> None:
-        """Run the law and the safety layer once on the initial positions, so numba compiles
-        them (seconds on a cold cache) before any link opens: compiled in the first formation
-        tick they would stall the event loop past PX4's offboard-loss timeout."""
-        p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
-        zero = np.zeros_like(p)
-        active = np.ones(self.fleet.n, dtype=np.bool_)
-        cmd = self.formation.commands(0.0, p, zero, zero, active)
-        setpoints.make_safe(cmd.accel, p, zero, active, self.g, self.limits)
-        self.formation.reset()
-
-    # ------------------------------------------------------------------ control
-    def abort(self, now: float, reason: str = "interrupted") -> None:
-        """Ctrl-C: land everyone from any airborne step; stop before arming otherwise."""
-        if self.aborted or self.phase in (Phase.LAND, Phase.DONE, Phase.FAILED):
-            return
-        self.aborted = True
-        self._say(f"{reason}: landing all vehicles")
-        if self.phase in AIRBORNE:
-            self._land(now)
-        else:
-            self._enter(Phase.DONE, now)
+    @property
+    def g(self) -> float:
+        return self.guard.g
 
     @property
     def finished(self) -> bool:
-        return self.phase in (Phase.DONE, Phase.FAILED)
+        return self.phase in FINAL
 
-    def _say(self, text: str) -> None:
-        self.messages.append(text)
+    def warm_up(self) -> None:
+        """Run the law, the safety layer and the thrust inversion once on the initial positions,
+        so numba compiles them (seconds on a cold cache) before any link opens: compiled in the
+        first setpoint or formation tick they would stall the event loop past PX4's
+        offboard-loss timeout."""
+        n = self.fleet.n
+        p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
+        zero = np.zeros_like(p)
+        active = np.ones(n, dtype=np.bool_)
+        cmd = self.formation.commands(0.0, p, zero, zero, active)
+        self.guard.apply(cmd.accel, p, zero, active, ~active, None, np.zeros(n))
+        self.guard.close, self.guard.outside, self.guard.breached = False, set(), set()
+        self.formation.reset()
 
-    def _enter(self, phase: Phase, now: float) -> None:
-        self.phase, self.phase_since = phase, now
-        self._say(f"step {phase.value}")
-
-    def _fail(self, now: float, text: str) -> None:
-        self.failure = text
-        self._say(f"FAILED: {text}")
-        if self.phase in AIRBORNE:
-            self._land(now)
-        else:
-            self._enter(Phase.FAILED, now)
-
-    def _land(self, now: float) -> None:
-        """NAV_LAND to every vehicle still ours, armed or not (PX4 accepts it disarmed too):
-        an ARM may have been accepted before its heartbeat says so."""
-        for vehicle in self.fleet.vehicles:
-            if not vehicle.released:
-                vehicle.land(now)
-                self._land_sent[vehicle.sysid] = now
-        self._enter(Phase.LAND, now)
-
-    def _elapsed(self, now: float) -> float:
-        if self.phase_since is None:
-            self.phase_since = now
-        return now - self.phase_since
-
-    # ------------------------------------------------------------------ the tick
+    # ------------------------------------------------------------------ the machine
     def tick(self, now: float) -> Tick:
         """Advance the sequence to ``now`` and queue every vehicle's messages for this tick."""
         for vehicle in self.fleet.vehicles:
             vehicle.poll(now)
         state = self.fleet.state(now)
-        n = self.fleet.n
-        target: np.ndarray | None = None
-        accel: np.ndarray | None = None
-        formation_t: float | None = None
-        sent = np.zeros(n, dtype=bool)
-        elapsed = self._elapsed(now)
-        phase = self.phase
+        if self.phase_since is None:
+            self.phase_since = now
+        ran = self.phase  # the tick is reported under the phase that ran it
+        event, out = self._step(now, state)
+        if event is not None:
+            self._transition(event, now)
+            if self.phase in FLIES_ON_ENTRY:
+                event, out = self._step(now, state)
+                if event is not None:
+                    self._transition(event, now)
+        # A tick that flew the formation is a formation tick, even the one that ends it.
+        flown, self._flown = self._flown, None
+        phase = ran if flown is None else Phase.FORMATION
+        formation_t, p = (None, state.p) if flown is None else flown
+        active = state.fresh & self._commanded()
+        return Tick(now, phase, formation_t, p, state.v, out.target, out.accel, active, out.sent)
 
-        if phase == Phase.CONNECT:
-            self._connect(now, elapsed)
-        elif phase == Phase.STREAM:
-            sent = self._idle_all(now, state)
-            if self._stream_from is None and sent.any():
-                self._stream_from = now
-            if self._stream_from is not None and now - self._stream_from >= self.config.stream_s:
-                if not self.config.arm:
-                    self._say("--no-arm: setpoint stream checked, not switching mode or arming")
-                    self._enter(Phase.DONE, now)
-                else:
-                    for vehicle in self.fleet.vehicles:
-                        vehicle.set_mode(px4.Px4Mode.OFFBOARD, now)
-                    self._enter(Phase.OFFBOARD, now)
-        elif phase == Phase.OFFBOARD:
-            sent = self._idle_all(now, state)
-            self._await_all(
-                now,
-                elapsed,
-                self.fleet.vehicles,
-                lambda v: v.in_offboard,
-                self.config.mode_timeout_s,
-                "did not enter OFFBOARD",
-                self._start_arming,
-            )
-        elif phase == Phase.ARM:
-            if self._late:  # the airborne vehicles hold their initial positions meanwhile
-                target, accel, sent = self._goto(now, state)
-            else:
-                sent = self._idle_all(now, state)
-            arming = [v for v in self.fleet.vehicles if v.sysid in self._to_arm]
-            for vehicle in arming:
-                rejected = vehicle.ack(ARM_DISARM) == px4.AckResult.TEMPORARILY_REJECTED
-                due = now - self._arm_tried.get(vehicle.sysid, now) >= ARM_RETRY_S
-                if rejected and due and not vehicle.armed:
-                    self._arm_tried[vehicle.sysid] = now
-                    vehicle.arm(now)  # PX4 refuses until its health settles; retry
-            self._await_all(
-                now,
-                elapsed,
-                arming,
-                lambda v: v.armed,
-                self.config.arm_timeout_s,
-                "did not arm",
-                self._start_formation if self._late else self._start_goto,
-            )
-        elif phase == Phase.GOTO:
-            if self._goto_arrived(now, elapsed, state):
-                waiting = self._waiting_on_ground()
-                if waiting:
-                    target, accel, sent = self._goto(now, state)
-                    self._arm(now, waiting, late=True)
-                else:
-                    self._start_formation(now)
-                    phase = Phase.FORMATION
-            elif self.phase == Phase.GOTO:
-                target, accel, sent = self._goto(now, state)
-        if phase == Phase.FORMATION:
-            formation_t = now - (now if self.formation_t0 is None else self.formation_t0)
-            target, accel, sent = self._fly_formation(now, formation_t, state)
-        elif phase == Phase.LAND:
-            self._landing(now, elapsed)
+    def _step(self, now: float, state: FleetState) -> Step:
+        handler: Callable[[float, float, FleetState], Step] = getattr(
+            self, f"_tick_{self.phase.name.lower()}"
+        )
+        assert self.phase_since is not None
+        return handler(now, now - self.phase_since, state)
 
-        active = state.fresh & np.array([v is not None and v.commanded for v in self.fleet.slots])
-        p = self._p_used if phase == Phase.FORMATION and self._p_used is not None else state.p
-        self._p_used = None
-        return Tick(now, phase, formation_t, p, state.v, target, accel, active, sent)
+    def _transition(self, event: Event, now: float) -> None:
+        """Leave the phase on ``event`` (TRANSITIONS) and enter the next one."""
+        self.phase = TRANSITIONS[(self.phase, event)]
+        self.phase_since = now
+        self._say(f"step {self.phase.value}")
+        enter = getattr(self, f"_enter_{self.phase.name.lower()}", None)
+        if enter is not None:
+            enter(now)
 
-    # ------------------------------------------------------------------ steps
-    def _missing(self, vehicle: Vehicle | None, slot: int, now: float) -> str | None:
+    def abort(self, now: float, reason: str = "interrupted") -> None:
+        """Ctrl-C: land everyone from any airborne step; stop before arming otherwise."""
+        if self.aborted or self.phase in (Phase.LAND, *FINAL):
+            return
+        self.aborted = True
+        self._say(f"{reason}: landing all vehicles")
+        self._transition(Event.ABORT, now)
+
+    def _fail(self, text: str) -> Event:
+        self.failure = text
+        self._say(f"FAILED: {text}")
+        return Event.FAIL
+
+    def _say(self, text: str) -> None:
+        self.messages.append(text)
+
+    def _nothing(self) -> Out:
+        return Out(None, None, np.zeros(self.fleet.n, dtype=bool))
+
+    # ------------------------------------------------------------------ CONNECT
+    def _tick_connect(self, now: float, elapsed: float, state: FleetState) -> Step:
+        missing = [self._missing(v, k) for k, v in enumerate(self.fleet.slots)]
+        blockers = [m for m in missing if m is not None]
+        if blockers:
+            if elapsed >= self.config.connect_timeout_s:
+                return self._fail(f"connect: {'; '.join(blockers)} after {elapsed:.0f} s"), (
+                    self._nothing()
+                )
+            return None, self._nothing()
+        if self._ready_at is None:
+            self._ready_at = now
+        have_origins = all(v.origin is not None for v in self.fleet.vehicles)
+        if not have_origins and now - self._ready_at < self.config.origin_wait_s:
+            return None, self._nothing()
+        source = self.fleet.place(self.config.use_geodetic and have_origins)
+        if source == "mission":
+            self._say("shared frame from the mission's initial positions (no origins)")
+        else:
+            self._say("shared frame from the vehicles' geodetic origins")
+        return Event.READY, self._nothing()
+
+    def _missing(self, vehicle: Vehicle | None, slot: int) -> str | None:
         if vehicle is None:
             return f"slot {slot}: no autopilot heartbeat (discovery)"
         name = f"vehicle {vehicle.sysid} (slot {slot})"
@@ -312,63 +341,76 @@ class Sequence:
             return f"{name}: already armed ({vehicle.mode}); land and disarm it first"
         return None
 
-    def _connect(self, now: float, elapsed: float) -> None:
-        missing = [self._missing(v, k, now) for k, v in enumerate(self.fleet.slots)]
-        blockers = [m for m in missing if m is not None]
-        if not blockers:
-            if self._ready_at is None:
-                self._ready_at = now
-            have_origins = all(v.origin is not None for v in self.fleet.vehicles)
-            if have_origins or now - self._ready_at >= self.config.origin_wait_s:
-                source = self.fleet.place(self.config.use_geodetic and have_origins)
-                if source == "mission":
-                    self._say("shared frame from the mission's initial positions (no origins)")
-                else:
-                    self._say("shared frame from the vehicles' geodetic origins")
-                self._enter(Phase.STREAM, now)
-            return
-        if elapsed >= self.config.connect_timeout_s:
-            self._fail(now, f"connect: {'; '.join(blockers)} after {elapsed:.0f} s")
+    # ------------------------------------------------------------------ STREAM, OFFBOARD
+    def _tick_stream(self, now: float, elapsed: float, state: FleetState) -> Step:
+        out = self._idle_all(now, state)
+        if self._stream_from is None and out.sent.any():
+            self._stream_from = now
+        if self._stream_from is None or now - self._stream_from < self.config.stream_s:
+            return None, out
+        if not self.config.arm:
+            self._say("--no-arm: setpoint stream checked, not switching mode or arming")
+            return Event.CHECKED, out
+        return Event.STREAMED, out
 
-    def _await_all(
-        self,
-        now: float,
-        elapsed: float,
-        vehicles: list[Vehicle],
-        done: Callable[[Vehicle], bool],
-        timeout: float,
-        what: str,
-        then: Callable[[float], None],
-    ) -> None:
-        late = [v for v in vehicles if not done(v)]
-        if not late:
-            then(now)
-            return
-        refused = [v for v in late if _refused(v)]
-        if refused or elapsed >= timeout:
-            v = (refused or late)[0]
-            detail = _ack_detail(v)
-            self._fail(
-                now,
-                f"{self.phase.value}: vehicle {v.sysid} (slot {v.slot}) {what} within "
-                f"{timeout:g} s ({v.mode}{detail})",
-            )
+    def _enter_offboard(self, now: float) -> None:
+        for vehicle in self.fleet.vehicles:
+            vehicle.set_mode(px4.Px4Mode.OFFBOARD, now)
 
-    def _start_arming(self, now: float) -> None:
+    def _tick_offboard(self, now: float, elapsed: float, state: FleetState) -> Step:
+        out = self._idle_all(now, state)
+        event = self._await_all(
+            elapsed,
+            self.fleet.vehicles,
+            lambda v: v.in_offboard,
+            self.config.mode_timeout_s,
+            "did not enter OFFBOARD",
+            Event.IN_OFFBOARD,
+        )
+        return event, out
+
+    # ------------------------------------------------------------------ ARM, ARM_ON_GROUND
+    def _enter_arm(self, now: float) -> None:
         """Arm the vehicles that fly to their initial positions; those that start the formation
         on the ground are armed after GOTO (PX4 disarms a vehicle left armed on the ground for
         COM_DISARM_PRFLT, 10 s). With no one to fly there, arm everyone now."""
         on_ground = self.fleet.initial_positions[:, 2] < GROUND_HEIGHT_M
         first = [v for v in self.fleet.vehicles if not on_ground[v.slot]]
-        self._arm(now, first if first else self.fleet.vehicles, late=False)
+        self._arm_all(now, first or self.fleet.vehicles)
 
-    def _arm(self, now: float, vehicles: list[Vehicle], late: bool) -> None:
+    def _tick_arm(self, now: float, elapsed: float, state: FleetState) -> Step:
+        return self._arming(now, elapsed), self._idle_all(now, state)
+
+    def _enter_arm_on_ground(self, now: float) -> None:
+        self._arm_all(now, self._waiting_on_ground())
+
+    def _tick_arm_on_ground(self, now: float, elapsed: float, state: FleetState) -> Step:
+        out = self._goto(now, state)  # the airborne vehicles hold their initial positions
+        return self._arming(now, elapsed), out
+
+    def _arm_all(self, now: float, vehicles: list[Vehicle]) -> None:
         self._to_arm = {v.sysid for v in vehicles}
-        self._late = late
         for vehicle in vehicles:
             self._arm_tried[vehicle.sysid] = now
             vehicle.arm(now)
-        self._enter(Phase.ARM, now)
+
+    def _arming(self, now: float, elapsed: float) -> Event | None:
+        """Retry the arming PX4 refused for now (its health settles); ARMED once all are."""
+        arming = [v for v in self.fleet.vehicles if v.sysid in self._to_arm]
+        for vehicle in arming:
+            rejected = vehicle.ack(ARM_DISARM) == px4.AckResult.TEMPORARILY_REJECTED
+            due = now - self._arm_tried.get(vehicle.sysid, now) >= ARM_RETRY_S
+            if rejected and due and not vehicle.armed:
+                self._arm_tried[vehicle.sysid] = now
+                vehicle.arm(now)
+        return self._await_all(
+            elapsed,
+            arming,
+            lambda v: v.armed,
+            self.config.arm_timeout_s,
+            "did not arm",
+            Event.ARMED,
+        )
 
     def _waiting_on_ground(self) -> list[Vehicle]:
         """Vehicles in OFFBOARD, not yet armed, that were left on the ground for later."""
@@ -376,42 +418,48 @@ class Sequence:
             v for v in self.fleet.vehicles if not v.armed and not v.released and not v.commanded
         ]
 
-    def _start_goto(self, now: float) -> None:
+    def _await_all(
+        self,
+        elapsed: float,
+        vehicles: list[Vehicle],
+        done: Callable[[Vehicle], bool],
+        timeout: float,
+        what: str,
+        then: Event,
+    ) -> Event | None:
+        late = [v for v in vehicles if not done(v)]
+        if not late:
+            return then
+        refused = [v for v in late if _refused(v)]
+        if refused or elapsed >= timeout:
+            v = (refused or late)[0]
+            return self._fail(
+                f"{self.phase.value}: vehicle {v.sysid} (slot {v.slot}) {what} within "
+                f"{timeout:g} s ({v.mode}{_ack_detail(v)})"
+            )
+        return None
+
+    # ------------------------------------------------------------------ GOTO
+    def _enter_goto(self, now: float) -> None:
         for vehicle in self.fleet.vehicles:
             vehicle.commanded = vehicle.sysid in self._to_arm
-        self._enter(Phase.GOTO, now)
 
-    def _start_formation(self, now: float) -> None:
-        """Everyone armed and in place: the formation clock starts at 0 on this very tick."""
-        for vehicle in self.fleet.vehicles:
-            if vehicle.armed and not vehicle.released:
-                vehicle.commanded = True
-        self.formation_t0 = now
-        self._enter(Phase.FORMATION, now)
+    def _tick_goto(self, now: float, elapsed: float, state: FleetState) -> Step:
+        event = self._goto_arrived(elapsed, state, now)
+        if event in (None, Event.ARRIVED_SOME_ON_GROUND):  # the airborne ones hold meanwhile
+            return event, self._goto(now, state)
+        return event, self._nothing()
 
-    def _idle_all(self, now: float, state: FleetState) -> np.ndarray:
-        """Ground-idle setpoints to every vehicle at IDLE_RATE_HZ (on the ground nothing needs
-        50 Hz; PX4 only wants the stream above 2 Hz to allow and keep OFFBOARD)."""
-        n = self.fleet.n
-        if now < self._idle_due:
-            return np.zeros(n, dtype=bool)
-        # Due times on a fixed grid (never earlier than one period from now minus a tick).
-        self._idle_due = max(self._idle_due + 1.0 / IDLE_RATE_HZ, now)
-        accel = np.tile(setpoints.ground_idle_accel(self.g)[:, None], (1, n))
-        eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
-        return self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))
-
-    def _goto_arrived(self, now: float, elapsed: float, state: FleetState) -> bool:
-        """True once every commanded airborne vehicle has arrived: within the tolerance of its
-        initial position for the dwell time. Arrival is per vehicle and kept (a vehicle that
-        wanders out again is not waited for twice) unless it strays beyond twice the
-        tolerance."""
+    def _goto_arrived(self, elapsed: float, state: FleetState, now: float) -> Event | None:
+        """ARRIVED (or ARRIVED_SOME_ON_GROUND) once every commanded airborne vehicle has
+        arrived: within the tolerance of its initial position for the dwell time. Arrival is
+        per vehicle and kept (a vehicle that wanders out again is not waited for twice) unless
+        it strays beyond twice the tolerance."""
         goal = self.fleet.initial_positions.T
         dist = np.linalg.norm(goal - state.p, axis=0)
         tol = self.config.goto_tolerance_m
         for k in range(self.fleet.n):
-            near = bool(state.fresh[k] and dist[k] < tol)
-            if near:
+            if state.fresh[k] and dist[k] < tol:
                 self._within_since.setdefault(k, now)
                 if now - self._within_since[k] >= self.config.goto_dwell_s:
                     self._arrived.add(k)
@@ -422,23 +470,22 @@ class Sequence:
         arrived = (goal[2] < GROUND_HEIGHT_M) | np.isin(
             np.arange(self.fleet.n), list(self._arrived)
         )
-        flying = np.array([v is not None and v.commanded for v in self.fleet.slots])
+        flying = self._commanded()
         if not flying.any():
-            self._fail(now, "goto: no vehicle left under GCS control")
-        elif np.all(arrived | ~flying):
-            return True
-        elif elapsed >= self.config.goto_timeout_s:
+            return self._fail("goto: no vehicle left under GCS control")
+        if np.all(arrived | ~flying):
+            return Event.ARRIVED_SOME_ON_GROUND if self._waiting_on_ground() else Event.ARRIVED
+        if elapsed >= self.config.goto_timeout_s:
             k = int(np.argmax(np.where(flying & ~arrived, dist, -1.0)))
             vehicle = self.fleet.slots[k]
             assert vehicle is not None
-            self._fail(
-                now,
+            return self._fail(
                 f"goto: vehicle {vehicle.sysid} (slot {k}) still {dist[k]:.2f} m from its "
-                f"initial position after {elapsed:.0f} s",
+                f"initial position after {elapsed:.0f} s"
             )
-        return False
+        return None
 
-    def _goto(self, now: float, state: FleetState) -> _Out:
+    def _goto(self, now: float, state: FleetState) -> Out:
         """Position setpoints on a ramp to the initial positions, flown by PX4's own position
         controller; vehicles starting on the ground idle there (acceleration setpoints)."""
         goal = self.fleet.initial_positions.T
@@ -463,19 +510,26 @@ class Sequence:
             if vehicle is not None and flying[k]:
                 local = placement.to_local(carrot[:, k : k + 1], self.fleet.offsets[:, k : k + 1])
                 vel = frames.enu_ned(velocity[:, k : k + 1].T)[0]
-                vehicle.send(
-                    setpoints.position_setpoint(
-                        vehicle.sysid, int(now * 1000) & 0xFFFFFFFF, local[:, 0], vel, yaw[k]
-                    )
+                msg = setpoints.position_setpoint(
+                    vehicle.sysid, _stamp(now), local[:, 0], vel, yaw[k]
                 )
+                self._send_checked(vehicle, msg, now, _hover(vehicle))
                 sent[k] = True
-        return goal, None, sent
+        return Out(goal, None, sent)
 
-    def _fly_formation(self, now: float, t: float, state: FleetState) -> _Out:
+    # ------------------------------------------------------------------ FORMATION
+    def _enter_formation(self, now: float) -> None:
+        """Everyone armed and in place: the formation clock starts at 0 on this very tick."""
+        for vehicle in self.fleet.vehicles:
+            if vehicle.armed and not vehicle.released:
+                vehicle.commanded = True
+        self.formation_t0 = now
+
+    def _tick_formation(self, now: float, elapsed: float, state: FleetState) -> Step:
+        t = now - (now if self.formation_t0 is None else self.formation_t0)
         active = self._commandable(state)
         if not active.any():
-            self._fail(now, "formation: no vehicle left under GCS control")
-            return None, None, np.zeros(self.fleet.n, dtype=bool)
+            return self._fail("formation: no vehicle left under GCS control"), self._nothing()
         p = np.where(np.isfinite(state.p), state.p, 0.0)
         v = np.where(np.isfinite(state.v), state.v, 0.0)
         eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
@@ -487,42 +541,115 @@ class Sequence:
                 if cmd.spanning_tree
                 else "WARNING: graph of the active vehicles has no directed spanning tree"
             )
-        accel, sent = self._safe_send(now, cmd.accel, state, active, cmd)
-        self.formation.sent(accel)
+        # A commanded vehicle whose state just went stale is out of the graph but not dropped at
+        # once: for BLIND_BRAKE_S it brakes on its last known velocity, which rides out a short
+        # telemetry gap. Then it gets nothing, and PX4's own offboard-loss failsafe takes it
+        # COM_OF_LOSS_T later: flying it blind any longer is worse.
+        blind = self._commanded() & ~state.fresh & np.isfinite(state.v).all(axis=0)
+        blind &= np.array(
+            [v is not None and v.state_age(now) <= BLIND_BRAKE_S for v in self.fleet.slots]
+        )
+        # The vehicles' own limits: never command more tilt than any of them would fly.
+        flying = [vh for vh in self.fleet.vehicles if vh.commanded] or self.fleet.vehicles
+        tilt = min(np.radians(vh.param("MPC_TILTMAX_AIR")) for vh in flying)
+        margin = max(vh.param("MPC_THR_XY_MARG") for vh in flying)
+        guarded = self.guard.apply(
+            cmd.accel,
+            p,
+            v,
+            active,
+            blind,
+            (cmd.attitude, cmd.thrust_n),
+            cmd.attitude[2],
+            float(tilt),
+            margin,
+        )
+        for alarm in guarded.alarms:
+            self._say(alarm)
+        sent = self._send(now, guarded.accel, v, guarded.attitude, guarded.thrust_n, guarded.mask)
+        self.formation.sent(guarded.accel)
         # The report measures what the law measured: the states brought to this tick's time.
-        self._p_used = np.where(active, cmd.position, state.p)
+        self._flown = (t, np.where(active, cmd.position, state.p))
+        out = Out(cmd.desired_position, guarded.accel, sent)
         if t >= self.duration_s:
+            self.completed = True
             self._say(f"formation phase complete after {t:.1f} s")
-            self._land(now)
-        return cmd.desired_position, accel, sent
+            return Event.FLOWN, out
+        return None, out
 
-    def _landing(self, now: float, elapsed: float) -> None:
+    # ------------------------------------------------------------------ LAND
+    def _enter_land(self, now: float) -> None:
+        """NAV_LAND to every vehicle still ours, armed or not (PX4 accepts it disarmed too):
+        an ARM may have been accepted before its heartbeat says so."""
+        for vehicle in self.fleet.vehicles:
+            if not vehicle.released:
+                vehicle.land(now)
+                self._land_sent[vehicle.sysid] = now
+
+    def _tick_land(self, now: float, elapsed: float, state: FleetState) -> Step:
         landing = [
             v
             for v in self.fleet.vehicles
             if not v.released
+            and not v.lost
             and v.sysid in self._land_sent
             # Disarmed only counts from a heartbeat newer than our NAV_LAND.
             and (v.armed or (v.heartbeat_at or -1.0) <= self._land_sent[v.sysid])
         ]
         if not landing:
-            self._enter(Phase.FAILED if self.failure else Phase.DONE, now)
-        elif elapsed >= self.config.land_timeout_s:
+            # Lost while landing: nobody knows whether it is down. (One lost earlier was released
+            # and never told to land: the others' flight goes on, the outcome says degraded.)
+            lost = [v.sysid for v in self.fleet.vehicles if v.lost and v.sysid in self._land_sent]
+            if lost and not self.failure:
+                plural = "s" if len(lost) > 1 else ""
+                self._fail(f"link lost: vehicle{plural} " + ", ".join(map(str, lost)))
+            return (Event.FAIL if self.failure else Event.LANDED), self._nothing()
+        if elapsed >= self.config.land_timeout_s:
             v = landing[0]
-            self.failure = (
+            landed = v.landed_state.name if v.landed_state else "?"
+            return self._fail(
                 f"land: vehicle {v.sysid} (slot {v.slot}) still armed after {elapsed:.0f} s "
-                f"({v.mode}, landed state {v.landed_state.name if v.landed_state else '?'})"
-            )
-            self._say(f"FAILED: {self.failure}")
-            self._enter(Phase.FAILED, now)
+                f"({v.mode}, landed state {landed})"
+            ), self._nothing()
+        return None, self._nothing()
+
+    def _tick_done(self, now: float, elapsed: float, state: FleetState) -> Step:
+        return None, self._nothing()
+
+    _tick_failed = _tick_done
+
+    # ------------------------------------------------------------------ the outcome
+    def verdict(self) -> tuple[Outcome, dict[int, list[str]]]:
+        """(outcome, reasons per system id) of the flight so far (module docstring)."""
+        reasons: dict[int, list[str]] = {}
+        for vehicle in self.fleet.vehicles:
+            why = []
+            if vehicle.lost:
+                why.append("link lost")
+            elif vehicle.released:
+                why.append("left OFFBOARD: no longer commanded")
+            if vehicle.slot in self.guard.breached:
+                why.append("outside the geofence")
+            for kind, count in self.refused.get(vehicle.sysid, {}).items():
+                why.append(f"{count} setpoints refused ({kind})")
+            if (
+                vehicle.armed
+                and not vehicle.lost
+                and self.config.arm
+                and self.phase != Phase.CONNECT
+            ):
+                why.append(f"still armed ({vehicle.mode})")
+            if why:
+                reasons[vehicle.sysid] = why
+        if self.aborted:
+            return "aborted", reasons
+        if self.failure or not self.finished:
+            return "failed", reasons
+        if reasons or (self.config.arm and not self.completed):
+            return ("degraded" if self.completed else "failed"), reasons
+        return "ok", reasons
 
     # ------------------------------------------------------------------ sending
-    @staticmethod
-    def _state_age(vehicle: Vehicle | None, now: float) -> float:
-        if vehicle is None or vehicle.position_at is None or vehicle.attitude_at is None:
-            return np.inf
-        return now - min(vehicle.position_at, vehicle.attitude_at)
-
     def _commanded(self) -> np.ndarray:
         return np.array([v is not None and v.commanded for v in self.fleet.slots])
 
@@ -530,60 +657,18 @@ class Sequence:
         """Commanded vehicles with a fresh state: the ones in the graph this tick."""
         return self._commanded() & state.fresh
 
-    def _safe_send(
-        self,
-        now: float,
-        accel: np.ndarray,
-        state: FleetState,
-        active: np.ndarray,
-        cmd: Commands | None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        p = np.where(np.isfinite(state.p), state.p, 0.0)
-        v = np.where(np.isfinite(state.v), state.v, 0.0)
-        safe = setpoints.make_safe(accel, p, v, active, self.g, self.limits)
-        close = bool((safe.too_close & active).any())
-        if close != self._close:
-            self._close = close
-            self._say(
-                f"SEPARATION ALARM: {safe.min_distance_m:.2f} m < "
-                f"{self.limits.min_separation_m:g} m"
-                + (" (holding)" if self.limits.hold_on_separation else "")
-                if close
-                else "separation restored"
-            )
-        outside = set(np.flatnonzero(safe.outside_fence & active).tolist())
-        for k in sorted(outside - self._outside):
-            self._say(f"GEOFENCE: slot {k} outside the box, pulling it back")
-        for k in sorted(self._outside - outside):
-            self._say(f"GEOFENCE: slot {k} back inside the box")
-        self._outside = outside
-        # A commanded vehicle whose state just went stale is out of the graph but not dropped at
-        # once: for BLIND_BRAKE_S it brakes on its last known velocity (a = -k_d v), which rides
-        # out a short telemetry gap. Then it gets nothing, and PX4's own offboard-loss failsafe
-        # takes it COM_OF_LOSS_T later: flying it blind any longer is worse.
-        blind = self._commanded() & ~state.fresh & np.isfinite(state.v).all(axis=0)
-        blind &= np.array([self._state_age(v, now) <= BLIND_BRAKE_S for v in self.fleet.slots])
-        limited = safe.accel.copy()
-        limited[:, blind] = setpoints.limit_thrust_vector(
-            -setpoints.BRAKE_KD * v[:, blind], self.g, self.limits
-        )
-        active = active | blind
-        if cmd is not None:
-            use_law = ~safe.changed
-            attitude = np.where(use_law, cmd.attitude, np.nan)
-            thrust = np.where(use_law, cmd.thrust_n, np.nan)
-            psi = cmd.attitude[2]
-        else:
-            attitude, thrust = None, None
-            psi = np.where(np.isfinite(state.eta[2]), state.eta[2], 0.0)
-        if attitude is not None and thrust is not None:
-            attitude[:, blind], thrust[blind] = np.nan, np.nan
-        inv_att, inv_thrust = setpoints.accel_to_attitude(limited, psi, self.mass, self.g)
-        if attitude is not None and thrust is not None:
-            inv_att = np.where(np.isfinite(attitude), attitude, inv_att)
-            inv_thrust = np.where(np.isfinite(thrust), thrust, inv_thrust)
-        sent = self._send(now, limited, v, inv_att, inv_thrust, active)
-        return limited, sent
+    def _idle_all(self, now: float, state: FleetState) -> Out:
+        """Ground-idle setpoints to every vehicle at ``idle_rate_hz`` (on the ground nothing
+        needs 50 Hz; PX4 only wants the stream above 2 Hz to allow and keep OFFBOARD)."""
+        n = self.fleet.n
+        if now < self._idle_due:
+            return self._nothing()
+        # Due times on a fixed grid (never earlier than one period from now minus a tick).
+        self._idle_due = max(self._idle_due + 1.0 / self.config.idle_rate_hz, now)
+        accel = np.tile(setpoints.ground_idle_accel(self.g)[:, None], (1, n))
+        eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
+        sent = self._send(now, accel, np.zeros((3, n)), eta, None, np.ones(n, dtype=bool))
+        return Out(None, None, sent)
 
     def _send(
         self,
@@ -594,28 +679,69 @@ class Sequence:
         thrust: np.ndarray | None,
         mask: np.ndarray,
     ) -> np.ndarray:
-        """Encode and queue one setpoint per vehicle in ``mask``; returns who got one."""
+        """Encode and queue one setpoint per vehicle in ``mask``; returns who got one.
+        Without ``thrust``, ``attitude`` only gives the yaw and the acceleration is inverted."""
         if thrust is None:
-            attitude, thrust = setpoints.accel_to_attitude(accel, attitude[2], self.mass, self.g)
+            attitude, thrust = setpoints.accel_to_attitude(
+                accel, attitude[2], self.guard.mass, self.g
+            )
         sent = np.array([v is not None for v in self.fleet.slots]) & mask
         chosen = [v for v, m in zip(self.fleet.slots, sent, strict=True) if v is not None and m]
-        default_hover = px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
-        hover = np.array([v.hover_thrust or default_hover for v in chosen])
+        hover = np.array([_hover(v) for v in chosen])
         messages = setpoints.encode(
             self.config.command,
             [v.sysid for v in chosen],
-            int(now * 1000) & 0xFFFFFFFF,
+            _stamp(now),
             accel[:, sent],
             velocity[:, sent],
             attitude[:, sent],
             np.asarray(thrust)[sent],
-            self.mass,
+            self.guard.mass,
             self.g,
             hover,
+            setpoints.VehicleParams.of([v.params for v in chosen]),
         )
-        for vehicle, msg in zip(chosen, messages, strict=True):
-            vehicle.send(msg)
+        for vehicle, msg, h in zip(chosen, messages, hover.tolist(), strict=True):
+            self._send_checked(vehicle, msg, now, h)
         return sent
+
+    def _send_checked(
+        self, vehicle: Vehicle, msg: mavlink.MAVLink_message, now: float, hover: float
+    ) -> None:
+        """Queue ``msg`` unless :func:`setpoints.refusal` refuses it: then the vehicle holds, and
+        one refused for ``refused_land_s`` on end is landed."""
+        kind = setpoints.refusal(msg)
+        if kind is None:
+            self._refused_since.pop(vehicle.sysid, None)
+            vehicle.send(msg)
+            return
+        counts = self.refused.setdefault(vehicle.sysid, {})
+        counts[kind] = counts.get(kind, 0) + 1
+        if counts[kind] == 1:
+            self._say(f"vehicle {vehicle.sysid}: setpoint refused ({kind}); holding it")
+        since = self._refused_since.setdefault(vehicle.sysid, now)
+        if inputs.hover_thrust(hover) is not None:
+            hover = _DEFAULT_HOVER
+        vehicle.send(setpoints.hold(self.config.command, vehicle.sysid, _stamp(now), hover))
+        if vehicle.commanded and now - since >= self.config.refused_land_s:
+            self._say(
+                f"vehicle {vehicle.sysid}: setpoints refused for {now - since:.1f} s; landing it"
+            )
+            vehicle.land(now)
+            self._land_sent[vehicle.sysid] = now
+
+
+_DEFAULT_HOVER = px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
+
+
+def _hover(vehicle: Vehicle) -> float:
+    """The vehicle's MPC_THR_HOVER as read, PX4's default until then."""
+    return _DEFAULT_HOVER if vehicle.hover_thrust is None else vehicle.hover_thrust
+
+
+def _stamp(now: float) -> int:
+    """A setpoint's time_boot_ms: the GCS clock in ms, wrapped as the field is."""
+    return int(now * 1000) & 0xFFFFFFFF
 
 
 def _refused(vehicle: Vehicle) -> bool:
@@ -637,7 +763,7 @@ def _ack_detail(vehicle: Vehicle) -> str:
         result = vehicle.ack(command)
         if result is not None:
             parts.append(f"{label} {result.name}")
-    texts = [t for _, sev, t in vehicle.statustexts[-3:] if sev <= 4]
+    texts = [t for _, sev, t in list(vehicle.statustexts)[-3:] if sev <= 4]
     if texts:
         parts.append(f"says {texts[-1]!r}")
     return "".join(f", {p}" for p in parts) if parts else ""

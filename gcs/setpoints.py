@@ -19,22 +19,32 @@ Encoding (PX4 1.17, FACTS.md):
   velocity-loop P gains (MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC): PX4's own PID then produces about the
   law's acceleration.
 * ``attitude``: SET_ATTITUDE_TARGET with the desired attitude as an FRD-in-NED quaternion (via
-  :mod:`gcs.frames`) and thrust normalised with the vehicle's hover thrust,
+  :mod:`gcs.core.frames`) and thrust normalised with the vehicle's hover thrust,
   ``T = U1 / (m g) * MPC_THR_HOVER`` (PX4 hovers at MPC_THR_HOVER, 0.496 +/- 0.009 measured).
 
 Accelerations and attitudes do not depend on where a local origin is, so the same values go to
 every vehicle's own local frame; only positions need :mod:`gcs.placement`.
+
+Velocity setpoints are clipped to PX4's own limits (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN), as PX4
+would clip them. Whatever made a setpoint, :func:`refusal` checks the encoded message last: every
+field finite, thrust in [0, 1], a unit quaternion, accelerations, velocities and positions
+within bounds. A refused setpoint is never sent; :func:`hold` is sent in its place.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import math
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, law, px4
+from gcs import inputs
+from gcs.core import frames, law
+from gcs.core.mission import Limits
+from gcs.mavlink import px4
 
 CommandKind = Literal["attitude", "acceleration", "velocity"]
 COMMAND_KINDS: tuple[CommandKind, ...] = ("attitude", "acceleration", "velocity")
@@ -47,6 +57,12 @@ BRAKE_KD = 2.0
 # On the ground, before and after take-off: ask for half the weight, so PX4's land detector keeps
 # the vehicle landed (no take-off intent) while it accepts the stream.
 GROUND_IDLE_FRACTION = 0.5
+# What the last check lets through: accelerations up to what any multirotor can produce (PX4
+# clips to its own tilt and thrust limits anyway), velocities up to PX4's largest velocity limit
+# (MPC_XY_VEL_MAX's upper bound is 20 m/s), positions within the plausible local frame.
+MAX_ACCEL_SETPOINT_MPS2 = 100.0
+MAX_VELOCITY_SETPOINT_MPS = 20.0
+QUATERNION_NORM_TOLERANCE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -62,15 +78,15 @@ class SafetyLimits:
     hold_on_separation: bool
 
     @classmethod
-    def from_mission(cls, limits: object) -> SafetyLimits:
+    def from_mission(cls, limits: Limits) -> SafetyLimits:
         return cls(
-            max_tilt_rad=float(np.radians(limits.max_tilt_deg)),  # type: ignore[attr-defined]
-            min_thrust_to_weight=float(limits.min_thrust_to_weight),  # type: ignore[attr-defined]
-            max_thrust_to_weight=float(limits.max_thrust_to_weight),  # type: ignore[attr-defined]
-            fence_min=np.asarray(limits.geofence_min_m, dtype=float),  # type: ignore[attr-defined]
-            fence_max=np.asarray(limits.geofence_max_m, dtype=float),  # type: ignore[attr-defined]
-            min_separation_m=float(limits.min_separation_m),  # type: ignore[attr-defined]
-            hold_on_separation=bool(limits.hold_on_separation),  # type: ignore[attr-defined]
+            max_tilt_rad=float(np.radians(limits.max_tilt_deg)),
+            min_thrust_to_weight=float(limits.min_thrust_to_weight),
+            max_thrust_to_weight=float(limits.max_thrust_to_weight),
+            fence_min=np.asarray(limits.geofence_min_m, dtype=float),
+            fence_max=np.asarray(limits.geofence_max_m, dtype=float),
+            min_separation_m=float(limits.min_separation_m),
+            hold_on_separation=bool(limits.hold_on_separation),
         )
 
 
@@ -84,11 +100,42 @@ class Safe(NamedTuple):
     min_distance_m: float
 
 
-def limit_thrust_vector(accel: np.ndarray, g: float, lim: SafetyLimits) -> np.ndarray:
+_DEFAULT = {name: px4.PARAM_DEFAULTS[name][1] for name in px4.READ_PARAMS}
+
+
+class VehicleParams(NamedTuple):
+    """The PX4 parameters the setpoints depend on, one value per vehicle (N,), as each vehicle
+    reported them (px4.READ_PARAMS; PX4's defaults until read)."""
+
+    hover: np.ndarray  # MPC_THR_HOVER
+    xy_vel_p: np.ndarray  # MPC_XY_VEL_P_ACC
+    z_vel_p: np.ndarray  # MPC_Z_VEL_P_ACC
+    xy_vel_max: np.ndarray  # MPC_XY_VEL_MAX
+    z_vel_max_up: np.ndarray  # MPC_Z_VEL_MAX_UP
+    z_vel_max_dn: np.ndarray  # MPC_Z_VEL_MAX_DN
+
+    @classmethod
+    def of(cls, values: list[dict[str, float]]) -> VehicleParams:
+        """From each vehicle's {name: value} (missing names: PX4's defaults)."""
+        names = (
+            "MPC_THR_HOVER",
+            "MPC_XY_VEL_P_ACC",
+            "MPC_Z_VEL_P_ACC",
+            "MPC_XY_VEL_MAX",
+            "MPC_Z_VEL_MAX_UP",
+            "MPC_Z_VEL_MAX_DN",
+        )
+        return cls(*(np.array([v.get(n, _DEFAULT[n]) for v in values]) for n in names))
+
+
+def limit_thrust_vector(
+    accel: np.ndarray, g: float, lim: SafetyLimits, xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"]
+) -> np.ndarray:
     """Clip accelerations (3, N) so thrust and tilt stay within the limits.
 
-    PX4's allocation (PositionControl, MPC_THR_XY_MARG): vertical first, but up to a margin of
-    the maximum thrust stays reserved for the horizontal part, so a saturated climb still steers.
+    PX4's allocation (PositionControl, MPC_THR_XY_MARG = ``xy_margin``): vertical first, but up
+    to a margin of the maximum thrust stays reserved for the horizontal part, so a saturated
+    climb still steers.
     """
     return law.limit_thrust_vectors(
         np.ascontiguousarray(accel, dtype=float),
@@ -96,7 +143,7 @@ def limit_thrust_vector(accel: np.ndarray, g: float, lim: SafetyLimits) -> np.nd
         lim.min_thrust_to_weight * g,
         lim.max_thrust_to_weight * g,
         lim.max_tilt_rad,
-        px4.PARAM_DEFAULTS["MPC_THR_XY_MARG"][1],
+        xy_margin,
     )
 
 
@@ -117,6 +164,7 @@ def make_safe(
     active: np.ndarray,
     g: float,
     lim: SafetyLimits,
+    xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"],
 ) -> Safe:
     """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust."""
     a = np.array(accel, dtype=float, copy=True)
@@ -127,28 +175,100 @@ def make_safe(
     if lim.hold_on_separation:
         hold = close & ~outside
         a[:, hold] = -BRAKE_KD * v[:, hold]
-    limited = limit_thrust_vector(a, g, lim)
+    limited = limit_thrust_vector(a, g, lim, xy_margin)
     changed = (
         outside | (close & lim.hold_on_separation) | np.any(np.abs(limited - accel) > 1e-9, axis=0)
     )
     return Safe(limited, changed, outside, close, dmin)
 
 
+class Guarded(NamedTuple):
+    """What the safety layer lets out in one tick: per vehicle in ``mask`` its acceleration,
+    attitude and thrust U1 (ENU, FLU; shared frame), and the operator's alarm lines."""
+
+    accel: np.ndarray  # (3, N)
+    attitude: np.ndarray  # (3, N)
+    thrust_n: np.ndarray  # (N,)
+    mask: np.ndarray  # (N,) who gets a setpoint: the active and the braking blind
+    alarms: list[str]
+
+
+@dataclass
+class Guard:
+    """The safety layer over a flight, with the state its alarms need: whether the separation
+    alarm is raised, who is outside the fence now, and who ever was (the outcome reads it)."""
+
+    limits: SafetyLimits
+    mass: float
+    g: float
+    close: bool = False
+    outside: set[int] = field(default_factory=set)
+    breached: set[int] = field(default_factory=set)
+
+    def apply(
+        self,
+        accel: np.ndarray,
+        p: np.ndarray,
+        v: np.ndarray,
+        active: np.ndarray,
+        blind: np.ndarray,
+        law: tuple[np.ndarray, np.ndarray] | None,
+        yaw: np.ndarray,
+        tilt_max_rad: float | None = None,
+        xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"],
+    ) -> Guarded:
+        """The law's ``accel`` (3, N) made safe (fence, separation, tilt and thrust) for the
+        ``active`` vehicles at states ``p``, ``v`` (finite); the ``blind`` ones (commanded, state
+        just gone stale) brake on their last velocity instead. The attitude and thrust sent are
+        the law's own ``law`` = (attitude (3, N), U1 (N,)) where the safety layer left its
+        command alone, else the inversion of the acceleration at ``yaw``. ``tilt_max_rad`` and
+        ``xy_margin`` are the vehicles' own MPC_TILTMAX_AIR and MPC_THR_XY_MARG: the tilt
+        commanded never exceeds what PX4 would fly."""
+        limits = self.limits
+        if tilt_max_rad is not None and tilt_max_rad < limits.max_tilt_rad:
+            limits = dataclasses.replace(limits, max_tilt_rad=tilt_max_rad)
+        safe = make_safe(accel, p, v, active, self.g, limits, xy_margin)
+        alarms: list[str] = []
+        close = bool((safe.too_close & active).any())
+        if close != self.close:
+            self.close = close
+            hold = " (holding)" if self.limits.hold_on_separation else ""
+            alarms.append(
+                f"SEPARATION ALARM: {safe.min_distance_m:.2f} m < "
+                f"{self.limits.min_separation_m:g} m{hold}"
+                if close
+                else "separation restored"
+            )
+        outside = set(np.flatnonzero(safe.outside_fence & active).tolist())
+        alarms += [
+            f"GEOFENCE: slot {k} outside the box, pulling it back"
+            for k in sorted(outside - self.outside)
+        ]
+        alarms += [
+            f"GEOFENCE: slot {k} back inside the box" for k in sorted(self.outside - outside)
+        ]
+        self.outside = outside
+        self.breached |= outside
+        limited = safe.accel.copy()
+        limited[:, blind] = limit_thrust_vector(-BRAKE_KD * v[:, blind], self.g, limits, xy_margin)
+        attitude, thrust = accel_to_attitude(limited, yaw, self.mass, self.g)
+        if law is not None:
+            use_law = ~safe.changed & ~blind
+            attitude = np.where(use_law & np.isfinite(law[0]), law[0], attitude)
+            thrust = np.where(use_law & np.isfinite(law[1]), law[1], thrust)
+        return Guarded(limited, attitude, thrust, active | blind, alarms)
+
+
 def accel_to_attitude(
     accel: np.ndarray, yaw: np.ndarray, mass: float, g: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Attitude (3, N) ENU/FLU ZYX and thrust U1 (N,) realising accelerations (3, N) at yaw psi.
-
-    Inverts the paper's Eq. 4 translational rows: with u = f / |f|, f = m (a + g e_z),
-    ``sin phi = u_x sin psi - u_y cos psi`` and ``tan theta = (u_x cos psi + u_y sin psi) / u_z``.
-    """
-    f = mass * (accel + np.array([[0.0], [0.0], [g]]))
-    u1 = np.linalg.norm(f, axis=0)
-    u = f / np.where(u1 > 0, u1, 1.0)
-    s, c = np.sin(yaw), np.cos(yaw)
-    phi = np.arcsin(np.clip(u[0] * s - u[1] * c, -1.0, 1.0))
-    theta = np.arctan2(u[0] * c + u[1] * s, u[2])
-    return np.stack([phi, theta, yaw]), u1
+    """Attitude (3, N) ENU/FLU ZYX and thrust U1 (N,) realising accelerations (3, N) at yaw psi:
+    the thrust vector f = m (a + g e_z) inverted by :func:`gcs.core.law.thrust_to_attitude`
+    (Eqs. 20-21 for a unit thrust direction), the one inversion of the project."""
+    f = mass * (np.asarray(accel, dtype=float) + np.array([[0.0], [0.0], [g]]))
+    yaw = np.ascontiguousarray(np.broadcast_to(yaw, (f.shape[1],)), dtype=float)
+    phi, theta = law.thrust_to_attitude(np.ascontiguousarray(f), yaw)
+    return np.stack([phi, theta, yaw]), np.linalg.norm(f, axis=0)
 
 
 def normalised_thrust(thrust_n: np.ndarray, mass: float, g: float, hover: np.ndarray) -> np.ndarray:
@@ -156,11 +276,30 @@ def normalised_thrust(thrust_n: np.ndarray, mass: float, g: float, hover: np.nda
     return np.clip(np.asarray(thrust_n) / (mass * g) * np.asarray(hover), 0.0, 1.0)
 
 
-def velocity_gains() -> np.ndarray:
-    """PX4's velocity-loop P gains (ENU axes, (3, 1)): acceleration per m/s of velocity error."""
-    xy = px4.PARAM_DEFAULTS["MPC_XY_VEL_P_ACC"][1]
-    z = px4.PARAM_DEFAULTS["MPC_Z_VEL_P_ACC"][1]
-    return np.array([[xy], [xy], [z]])
+def limit_velocity(
+    velocity: np.ndarray,
+    xy_max: np.ndarray | float = _DEFAULT["MPC_XY_VEL_MAX"],
+    up: np.ndarray | float = _DEFAULT["MPC_Z_VEL_MAX_UP"],
+    down: np.ndarray | float = _DEFAULT["MPC_Z_VEL_MAX_DN"],
+) -> np.ndarray:
+    """Velocities (3, N) ENU within MPC_XY_VEL_MAX (horizontal norm) and MPC_Z_VEL_MAX_UP /
+    MPC_Z_VEL_MAX_DN (vertical), per vehicle ((N,) or one for all), as PX4 limits its velocity
+    setpoints."""
+    out = np.array(velocity, dtype=float, copy=True)
+    speed = np.linalg.norm(out[:2], axis=0)
+    out[:2] *= np.minimum(1.0, xy_max / np.where(speed > 0, speed, 1.0))
+    out[2] = np.clip(out[2], -down, up)
+    return out
+
+
+def velocity_gains(
+    xy: np.ndarray | float = _DEFAULT["MPC_XY_VEL_P_ACC"],
+    z: np.ndarray | float = _DEFAULT["MPC_Z_VEL_P_ACC"],
+) -> np.ndarray:
+    """PX4's velocity-loop P gains MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC on the ENU axes, (3, N) or
+    (3, 1): acceleration per m/s of velocity error."""
+    xy, z = np.atleast_1d(xy), np.atleast_1d(z)
+    return np.stack([xy, xy, z]).astype(float)
 
 
 def encode(
@@ -174,10 +313,13 @@ def encode(
     mass: float,
     g: float,
     hover: np.ndarray,
+    params: VehicleParams | None = None,
 ) -> list[mavlink.MAVLink_message]:
-    """One setpoint message per vehicle of the chosen kind; inputs (3, N) / (N,) ENU, FLU.
+    """One setpoint message per vehicle of the chosen kind; inputs (3, N) / (N,) ENU, FLU;
+    ``params`` the vehicles' own velocity gains and limits (PX4's defaults without).
 
-    Frame conversions run once for the fleet (:mod:`gcs.frames`); the loop only builds messages.
+    Frame conversions run once for the fleet (:mod:`gcs.core.frames`); the loop only builds
+    messages.
     """
     comp = px4.MAV_COMP_ID_AUTOPILOT1
     euler_ned = frames.euler_enu_ned(attitude.T)
@@ -201,7 +343,17 @@ def encode(
     zeros = np.zeros((len(sysids), 3))
     if kind == "velocity":
         mask = px4.TYPEMASK_VELOCITY_ONLY
-        vel, acc = frames.enu_ned((velocity + accel / velocity_gains()).T), zeros
+        if params is None:
+            v_sp = limit_velocity(velocity + accel / velocity_gains())
+        else:
+            gains = velocity_gains(params.xy_vel_p, params.z_vel_p)
+            v_sp = limit_velocity(
+                velocity + accel / gains,
+                params.xy_vel_max,
+                params.z_vel_max_up,
+                params.z_vel_max_dn,
+            )
+        vel, acc = frames.enu_ned(v_sp.T), zeros
     else:
         mask = px4.TYPEMASK_ACCEL_ONLY
         vel, acc = zeros, frames.enu_ned(accel.T)
@@ -256,3 +408,66 @@ def position_setpoint(
 def ground_idle_accel(g: float) -> np.ndarray:
     """ENU acceleration asking for GROUND_IDLE_FRACTION of the weight (no take-off intent)."""
     return np.array([0.0, 0.0, (GROUND_IDLE_FRACTION - 1.0) * g])
+
+
+def _norm(*values: float) -> float:
+    return math.sqrt(sum(x * x for x in values))
+
+
+def refusal(msg: mavlink.MAVLink_message) -> str | None:
+    """Why an encoded setpoint must not go out (a non-finite or out-of-range field), or None."""
+    if isinstance(msg, mavlink.MAVLink_set_attitude_target_message):
+        values = [*msg.q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust]
+        if not all(math.isfinite(x) for x in values):
+            return "non-finite attitude setpoint"
+        if abs(_norm(*msg.q) - 1.0) > QUATERNION_NORM_TOLERANCE:
+            return "attitude quaternion not of unit norm"
+        if not 0.0 <= msg.thrust <= 1.0:
+            return "thrust outside [0, 1]"
+        return None
+    if isinstance(msg, mavlink.MAVLink_set_position_target_local_ned_message):
+        position = (msg.x, msg.y, msg.z)
+        velocity = (msg.vx, msg.vy, msg.vz)
+        accel = (msg.afx, msg.afy, msg.afz)
+        if not all(math.isfinite(x) for x in (*position, *velocity, *accel, msg.yaw)):
+            return "non-finite position setpoint"
+        mask = msg.type_mask
+        if not mask & px4.TYPEMASK_POSITION and max(map(abs, position)) > inputs.MAX_POSITION_M:
+            return "position setpoint out of range"
+        if not mask & px4.TYPEMASK_VELOCITY and _norm(*velocity) > MAX_VELOCITY_SETPOINT_MPS:
+            return "velocity setpoint out of range"
+        if not mask & px4.TYPEMASK_ACCELERATION and _norm(*accel) > MAX_ACCEL_SETPOINT_MPS2:
+            return "acceleration setpoint out of range"
+        if abs(msg.yaw) > 2 * math.pi:
+            return "yaw setpoint out of range"
+        return None
+    return None
+
+
+def hold(kind: CommandKind, sysid: int, time_boot_ms: int, hover: float) -> mavlink.MAVLink_message:
+    """What a vehicle gets instead of a refused setpoint: level at the hover thrust (attitude),
+    zero acceleration (PX4 hovers on its thrust estimate) or zero velocity (PX4 brakes)."""
+    if kind == "attitude":
+        return mavlink.MAVLink_set_attitude_target_message(
+            time_boot_ms,
+            sysid,
+            px4.MAV_COMP_ID_AUTOPILOT1,
+            px4.ATTITUDE_TARGET_IGNORE_RATES,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            hover,
+        )
+    mask = px4.TYPEMASK_VELOCITY_ONLY if kind == "velocity" else px4.TYPEMASK_ACCEL_ONLY
+    zeros = [0.0] * 9
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms,
+        sysid,
+        px4.MAV_COMP_ID_AUTOPILOT1,
+        px4.MAV_FRAME_LOCAL_NED,
+        mask,
+        *zeros,
+        0.0,
+        0.0,
+    )

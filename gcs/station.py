@@ -19,29 +19,40 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 from rich.console import Console
 from rich.live import Live
 
-from gcs import px4
+from gcs import budget, inputs
+from gcs import fleet as fleet_module
 from gcs.clock import VehicleClock, WallClock
-from gcs.codec import Addr, Message, Tlog
+from gcs.core.mission import Mission
+from gcs.digest import Digest, Line
 from gcs.fleet import Fleet
-from gcs.link import Link
-from gcs.mission import Mission
+from gcs.mavlink import px4
+from gcs.mavlink.codec import Addr, Message, Tlog
+from gcs.mavlink.link import Link
+from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
-from gcs.sequence import Config, Sequence
-from gcs.urls import parse_url
-from gcs.vehicle import Vehicle
+from gcs.sequence import IDLE_RATE_HZ, Config, Sequence
+from gcs.setpoints import CommandKind
+from gcs.vehicle import Streams, Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0
+QUIETEN_PERIOD_S = 1.0
+MAX_QUIETENED_PEERS = 64
+SLOW_LINK_COMMAND_WINDOW = 2  # commands awaiting an ACK at once per vehicle on a slow link
 STATUS_PERIOD_S = 0.25  # wall seconds between live-status refreshes
+EVENTS_LOG = "events.log"
+STYLES = {"detail": "dim", "info": "", "warning": "yellow", "error": "bold red"}
 
 
 def default_urls(n: int) -> list[str]:
@@ -55,7 +66,7 @@ class Options:
     """Everything ``python -m gcs fly`` decides."""
 
     urls: list[str] = field(default_factory=list)
-    command: str = "acceleration"
+    command: CommandKind = "acceleration"
     rate_hz: float = 50.0
     log_dir: Path | None = None
     arm: bool = True
@@ -63,6 +74,17 @@ class Options:
     time_scale: float = 1.0
     vehicle_clock: bool = False
     live: bool = True
+    link_bps: float | None = None  # capacity of a slow link (gcs.budget); serial: its baud
+    streams: Streams | None = None  # None: "minimal" on a slow link, else "px4"
+    second_paths: list[Addr] = field(default_factory=list)  # gcs.fleet: declared second paths
+
+
+def link_capacity(options: Options) -> float | None:
+    """The capacity to plan with: ``--link-bps``, else the slowest serial URL's baud rate."""
+    if options.link_bps is not None:
+        return options.link_bps
+    bauds = [e.port for e in map(parse_url, options.urls) if e.scheme == "serial"]
+    return float(min(bauds)) if bauds else None
 
 
 class Station:
@@ -79,44 +101,100 @@ class Station:
         )
         n = mission.n
         assign = mission.gcs.assign
+        capacity = link_capacity(options)
+        self.plan = (
+            None
+            if capacity is None
+            else budget.plan(
+                n, capacity, options.rate_hz, options.command, options.signing_key is not None
+            )
+        )
+        self.rate_hz = options.rate_hz if self.plan is None else self.plan.rate_hz
+        streams = options.streams or ("px4" if self.plan is None else "minimal")
+        state_rate = px4.CONTROL_STREAM_RATES_HZ["LOCAL_POSITION_NED"]
         self.fleet = Fleet(
             n,
             None if assign == "discovery" else mission.sysids(),
             mission.initial_positions,
             stale_after_s=0.5,
+            max_position_m=inputs.position_bound(
+                mission.limits.geofence_min_m, mission.limits.geofence_max_m
+            ),
+            state_rate_hz=state_rate if self.plan is None else self.rate_hz,
+            streams=streams,
+            command_window=None if self.plan is None else SLOW_LINK_COMMAND_WINDOW,
         )
+        self.fleet.second_paths = set(options.second_paths)
         self.sequence = Sequence.for_mission(
             mission,
             self.fleet,
-            Config(command=options.command, arm=options.arm),  # type: ignore[arg-type]
+            Config(
+                command=options.command,
+                arm=options.arm,
+                idle_rate_hz=min(IDLE_RATE_HZ, self.rate_hz),
+            ),
         )
         self.recorder = Recorder(
-            options.log_dir, mission.name, options.command, options.rate_hz, self.fleet
+            options.log_dir, mission.name, options.command, self.rate_hz, self.fleet
         )
         self.links: list[Link] = []
         self.routes: dict[int, tuple[Link, Addr]] = {}
         self.tlog: Tlog | None = None
-        self.foreign = 0
+        self.events: IO[str] | None = None  # every notice and step, as it came
+        self.digest = Digest(mission.n)
+        self.unknown_messages = 0
+        self._quietened: dict[Addr, float] = {}
         self.overruns = 0
         self._interrupts = 0
         self._stop = asyncio.Event()
 
     # ------------------------------------------------------------------ I/O edges
     def _on_message(self, link: Link, msg: Message, addr: Addr) -> None:
+        if isinstance(msg, mavlink.MAVLink_unknown):
+            # Parsed and CRC-checked only as far as pymavlink could: no definition, no use.
+            self.unknown_messages += 1
+            return
         sysid = msg.get_srcSystem()
-        is_autopilot = (
-            msg.get_type() == "HEARTBEAT"
-            and msg.get_srcComponent() == px4.MAV_COMP_ID_AUTOPILOT1
-            and msg.autopilot != px4.MAV_AUTOPILOT_INVALID
-        )
-        vehicle = self.fleet.vehicle_for(sysid, is_autopilot)
-        if vehicle is None:
-            self.foreign += 1
+        if (
+            self.plan is not None
+            and sysid in self.fleet.by_sysid
+            and len(self.fleet.paths) < len(self.fleet.by_sysid)
+        ):
+            self._quieten(link, addr)
+        is_autopilot = px4.is_autopilot_heartbeat(msg)
+        path = (link, None if link.carrier.stream else addr)
+        vehicle = self.fleet.admit(sysid, is_autopilot, path)
+        if isinstance(vehicle, str):
+            if vehicle == fleet_module.SPOOFED and self.fleet.dropped[(addr, vehicle)] == 1:
+                pinned = self.routes[sysid][1]
+                self.console.print(
+                    f"[yellow]vehicle {sysid}: packets from {addr[0]}:{addr[1]} claim its "
+                    f"system id; it is pinned to {pinned[0]}:{pinned[1]} (ignored, counted)[/]"
+                )
             return
         self.routes[sysid] = (link, addr)
+        for text in self.fleet.repinned:
+            self.console.print(f"[yellow]{text}[/]")
+        self.fleet.repinned.clear()
         self.clock.observe(msg)
         vehicle.handle(msg, self.clock.now())
         self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
+
+    def _quieten(self, link: Link, addr: Addr) -> None:
+        """On a slow link, every vehicle whose heartbeat has not been heard yet is sent the
+        minimal stream set wherever anything is heard from (once a period per address): PX4's
+        default streams fill the link, and a heartbeat that arrives behind the rest of a burst
+        is dropped every time, so on a radio shared by the fleet it would never be heard."""
+        now = self.clock.now()
+        if now - self._quietened.get(addr, -math.inf) < QUIETEN_PERIOD_S:
+            return
+        if len(self._quietened) >= MAX_QUIETENED_PEERS and addr not in self._quietened:
+            return
+        self._quietened[addr] = now
+        for sysid, vehicle in self.fleet.by_sysid.items():
+            if sysid not in self.fleet.paths:
+                for msg in vehicle.stream_requests():
+                    link.send(msg, addr)
 
     def _flush_vehicle(self, vehicle: Vehicle) -> None:
         """Send what one vehicle queued and print its notices."""
@@ -126,17 +204,34 @@ class Station:
             link, addr = route
             for msg in out:
                 link.send(msg, addr)
+        if not notices:
+            return  # the common case, on every message received: no clock read
+        now = self.clock.now()
         for notice in notices:
-            style = {"info": "", "warning": "yellow", "error": "bold red"}[notice.level]
-            self.console.print(f"[{style}]{notice}[/]" if style else str(notice))
+            self._log_event(now, notice.level, str(notice))
+            self.digest.add(notice, now)
 
     def _flush(self) -> None:
-        """Send every queued message and print every notice."""
+        """Send every queued message; log every notice, print the digest's lines."""
         for vehicle in self.fleet.vehicles:
             self._flush_vehicle(vehicle)
+        now = self.clock.now()
+        self._show(self.digest.due(now))
+        if self.sequence.messages:
+            self._show(self.digest.flush())  # what the vehicles said before the step
         for text in self.sequence.messages:
+            self._log_event(now, "info", text)
             self.console.print(f"[bold]{text}[/]")
         self.sequence.messages.clear()
+
+    def _show(self, lines: list[Line]) -> None:
+        for line in lines:
+            style = STYLES[line.level]
+            self.console.print(f"[{style}]{line.text}[/]" if style else line.text)
+
+    def _log_event(self, now: float, level: str, text: str) -> None:
+        if self.events is not None:
+            self.events.write(f"{now:10.3f} {level:7} {text}\n")
 
     def _heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
@@ -164,6 +259,7 @@ class Station:
         log_dir = self.options.log_dir
         if log_dir is not None:
             self.tlog = Tlog(log_dir / "flight.tlog")
+            self.events = (log_dir / EVENTS_LOG).open("w", buffering=1)
         error: str | None = None
         try:
             self.sequence.warm_up()
@@ -187,8 +283,11 @@ class Station:
             for link in self.links:
                 link.close()
             self.recorder.close()
+            self._show(self.digest.flush())
             if self.tlog is not None:
                 self.tlog.close()
+            if self.events is not None:
+                self.events.close()
             # Written even when the flight ends in an exception or a cancellation: what was
             # measured so far is never lost.
             extra = self._outcome(error)
@@ -199,10 +298,11 @@ class Station:
 
     def _outcome(self, error: str | None = None) -> dict[str, Any]:
         seq = self.sequence
-        outcome = "aborted" if seq.aborted else ("failed" if seq.failure else "ok")
+        outcome, reasons = seq.verdict()
         return {
             "outcome": "error" if error else outcome,
             "failure": error or seq.failure,
+            "reasons": {str(sysid): why for sysid, why in reasons.items()},
             "phase": seq.phase.value,
             "placement": self.fleet.placement,
             "released": [v.sysid for v in self.fleet.vehicles if v.released],
@@ -211,12 +311,19 @@ class Station:
             "messages_received": sum(link.received for link in self.links),
             "messages_sent": sum(link.sent for link in self.links),
             "messages_dropped": sum(link.dropped for link in self.links),
-            "foreign_messages": self.foreign,
+            "foreign_messages": self.fleet.dropped_by_kind(fleet_module.UNKNOWN_SYSID),
+            "spoofed_messages": self.fleet.dropped_by_kind(fleet_module.SPOOFED),
+            "unknown_messages": self.unknown_messages,
+            "dropped_by_peer": _by_peer(self.fleet.dropped),
+            "rejected_values": {
+                str(v.sysid): dict(v.rejected) for v in self.fleet.vehicles if v.rejected
+            },
             "overruns": self.overruns,
+            "clock_samples_rejected": self.clock.rejected,
         }
 
     async def _schedule(self) -> None:
-        period = 1.0 / self.options.rate_hz
+        period = 1.0 / self.rate_hz
         next_heartbeat = 0.0
         live = Live(console=self.console, auto_refresh=False, transient=False)
         show = self.options.live and self.console.is_terminal
@@ -244,3 +351,11 @@ class Station:
                 if late > 0:
                     self.overruns += late
                     k += late
+
+
+def _by_peer(dropped: Counter[tuple[Addr, str]]) -> dict[str, dict[str, int]]:
+    """The fleet's drop counters as {"host:port": {kind: count}} for the report."""
+    out: dict[str, dict[str, int]] = {}
+    for (addr, kind), count in sorted(dropped.items()):
+        out.setdefault(f"{addr[0]}:{addr[1]}", {})[kind] = count
+    return out

@@ -7,11 +7,12 @@ clock of its own, so the same object runs under asyncio, in tests and against re
 What it decodes, as PX4 1.17 means it (FACTS.md):
 
 * HEARTBEAT: ``base_mode`` bit 0x80 = armed, ``custom_mode`` = main << 16 | sub << 24 (decoded by
-  :mod:`gcs.px4`), ``system_status`` (0 after landing in OFFBOARD: not armable, not an error).
+  :mod:`gcs.mavlink.px4`), ``system_status`` (0 after landing in OFFBOARD: not armable, not an
+  error).
 * SYS_STATUS: ``onboard_control_sensors_health`` bit 0x10000000 (PREARM_CHECK) = armable.
 * EXTENDED_SYS_STATE ``landed_state``; COMMAND_ACK ``result`` per command, with retries of
   unanswered commands; PARAM_VALUE of MPC_THR_HOVER (REAL32, so no bytewise decoding needed, but
-  the value goes through :func:`gcs.px4.param_from_wire` anyway).
+  the value goes through :func:`gcs.mavlink.px4.param_from_wire` anyway).
 * LOCAL_POSITION_NED and ATTITUDE with staleness tracking: a state older than ``stale_after_s``
   takes the vehicle out of the formation graph until fresh data arrives.
 * The geodetic origin of the vehicle's local frame: GPS_GLOBAL_ORIGIN (exact), else
@@ -20,24 +21,32 @@ What it decodes, as PX4 1.17 means it (FACTS.md):
 * OFFBOARD exit: once the GCS commands the vehicle in OFFBOARD, any other mode (pilot takeover,
   PX4's offboard-loss failsafe to POSCTL) releases it: the GCS reports it and never fights it.
   So does a link silent for ``lost_after_s``: PX4 then fails safe on its own.
+
+Nothing is used before it passes :mod:`gcs.inputs`: a value out of bounds (NaN, a latitude of
+214 degrees, a position further than the vehicle can fly since the last one) is counted in
+:attr:`Vehicle.rejected` by kind, the first of each kind told to the operator, and dropped with its
+message. A link silent for ``lost_after_s`` marks the vehicle :attr:`Vehicle.lost` in every
+phase, landing included, until it is heard again.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Literal
+from typing import Literal, TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, px4
-from gcs.codec import GCS_SYSTEM_ID
+from gcs import inputs
+from gcs.core import frames
+from gcs.mavlink import px4
+from gcs.mavlink.codec import GCS_SYSTEM_ID
 
-Message = mavlink.MAVLink_message
-Level = Literal["info", "warning", "error"]
+Message: TypeAlias = mavlink.MAVLink_message
+Level = Literal["detail", "info", "warning", "error"]  # detail: the event log only (gcs.digest)
 
 HOVER_PARAM = "MPC_THR_HOVER"
 # Streams the GCS turns off on its link (SET_MESSAGE_INTERVAL -1, honoured per link by PX4):
@@ -51,6 +60,9 @@ TRIMMED_STREAMS = tuple(
 )
 # GLOBAL_POSITION_INT is only an origin fallback: 1 Hz is plenty.
 SLOW_STREAMS_HZ = {"GLOBAL_POSITION_INT": 1.0}
+# The minimal stream set (a slow link: gcs.budget): the state, health at 1 Hz, nothing else.
+MINIMAL_HEALTH_HZ = {"SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0}
+Streams = Literal["px4", "minimal"]
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 
 
@@ -71,7 +83,7 @@ class _Pending:
     msg: Message
     command: int
     label: str
-    sent_at: float
+    sent_at: float | None  # None: waiting for a place in the command window
     attempts: int = 1
 
 
@@ -87,6 +99,12 @@ class Vehicle:
     param_period_s: float = 1.0
     lost_after_s: float = 3.0
     gcs_sysid: int = GCS_SYSTEM_ID
+    state_rate_hz: float = px4.CONTROL_STREAM_RATES_HZ["LOCAL_POSITION_NED"]
+    streams: Streams = "px4"
+    # Commands awaiting their ACK at once (None: any number). A slow link cannot take the 25
+    # SET_MESSAGE_INTERVALs of a connection in one burst; MAVLink's command protocol expects one.
+    command_window: int | None = None
+    max_position_m: float = inputs.MAX_POSITION_M  # inputs.position_bound of the mission's fence
 
     # Decoded state (None until first heard).
     last_heard: float | None = None
@@ -103,13 +121,19 @@ class Vehicle:
     attitude_at: float | None = None
     origin: tuple[float, float, float] | None = None
     origin_source: str | None = None
-    hover_thrust: float | None = None
+    hover_thrust: float | None = None  # MPC_THR_HOVER once read (attitude setpoints need it)
+    params: dict[str, float] = field(default_factory=dict)  # px4.READ_PARAMS as read
     acks: dict[int, px4.AckResult] = field(default_factory=dict)
-    statustexts: list[tuple[float, int, str]] = field(default_factory=list)
+    statustexts: deque[tuple[float, int, str]] = field(
+        default_factory=lambda: deque(maxlen=inputs.STATUSTEXTS_KEPT)
+    )
+    rejected: Counter[str] = field(default_factory=Counter)  # values refused, by kind
 
     # What the GCS decided about it.
     commanded: bool = False
     released: bool = False
+    lost: bool = False  # silent for lost_after_s (any phase); cleared when heard again
+    lost_events: int = 0
     stale: bool = False
     stale_events: int = 0
 
@@ -117,7 +141,10 @@ class Vehicle:
     _outbox: list[Message] = field(default_factory=list)
     _notices: list[Notice] = field(default_factory=list)
     _param_asked_at: float | None = None
+    _issued: set[int] = field(default_factory=set)  # command ids sent: the only ACKs kept
     _connected: bool = False
+    # A position that jumped: where it jumped to, when, and how many samples since agree with it.
+    _jump: tuple[tuple[float, float, float], float, int] | None = None
 
     # ------------------------------------------------------------------ derived state
     @property
@@ -130,8 +157,8 @@ class Vehicle:
 
     @property
     def in_offboard(self) -> bool:
-        return self.custom_mode is not None and (self.custom_mode & 0x00FF0000) == (
-            px4.Px4Mode.OFFBOARD & 0x00FF0000
+        return self.custom_mode is not None and (self.custom_mode & px4.CUSTOM_MODE_MAIN_MASK) == (
+            px4.Px4Mode.OFFBOARD & px4.CUSTOM_MODE_MAIN_MASK
         )
 
     def link_age(self, now: float) -> float:
@@ -139,6 +166,13 @@ class Vehicle:
 
     def has_state(self) -> bool:
         return self.position_at is not None and self.attitude_at is not None
+
+    def state_age(self, now: float) -> float:
+        """Seconds since the older of the last position and attitude (inf before both): the one
+        measure of staleness, for the graph (``stale_after_s``) and the blind brake alike."""
+        if self.position_at is None or self.attitude_at is None:
+            return math.inf
+        return now - min(self.position_at, self.attitude_at)
 
     def ack(self, command: int) -> px4.AckResult | None:
         """The last COMMAND_ACK result for ``command``, None while unanswered."""
@@ -154,18 +188,24 @@ class Vehicle:
         self._notices.append(Notice(self.sysid, level, text))
 
     # ------------------------------------------------------------------ input
+    def _reject(self, kind: str, detail: str) -> None:
+        """Count a value refused by :mod:`gcs.inputs`; the first of each kind is told."""
+        self.rejected[kind] += 1
+        if self.rejected[kind] == 1:
+            self._note("warning", f"ignored {detail} ({kind}; further ones counted)")
+
     def handle(self, msg: Message, now: float) -> None:
         """Update the state from one message this vehicle sent."""
         self.last_heard = now
+        if self.lost:
+            self.lost = False
+            self._note("info", "link back")
         handler = _HANDLERS.get(msg.get_type())
         if handler is not None:
             handler(self, msg, now)
 
     def _on_heartbeat(self, msg: Message, now: float) -> None:
-        if (
-            msg.get_srcComponent() != px4.MAV_COMP_ID_AUTOPILOT1
-            or msg.autopilot == px4.MAV_AUTOPILOT_INVALID
-        ):
+        if not px4.is_autopilot_heartbeat(msg):
             return  # a camera, gimbal or another GCS on the same system id: not the autopilot
         old_mode, was_armed = self.custom_mode, self.armed
         self.heartbeat_at = now
@@ -188,7 +228,8 @@ class Vehicle:
     def _on_sys_status(self, msg: Message, now: float) -> None:
         ok = bool(msg.onboard_control_sensors_health & px4.SYS_STATUS_PREARM_CHECK)
         if ok != self.prearm_ok and self.prearm_ok is not None:
-            self._note("info" if ok else "warning", f"pre-arm checks {'pass' if ok else 'fail'}")
+            # info either way: failing checks matter only at ARM, whose refusal is a warning
+            self._note("info", f"pre-arm checks {'pass' if ok else 'fail'}")
         self.prearm_ok = ok
 
     def _on_extended_sys_state(self, msg: Message, now: float) -> None:
@@ -198,34 +239,96 @@ class Vehicle:
             self.landed_state = px4.LandedState.UNDEFINED
 
     def _on_local_position(self, msg: Message, now: float) -> None:
-        self.position_ned = np.array([msg.x, msg.y, msg.z], dtype=float)
-        self.velocity_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        position = (float(msg.x), float(msg.y), float(msg.z))
+        velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+        kind = inputs.local_state(position, velocity, self.max_position_m)
+        if kind is not None:
+            self._reject(kind, f"LOCAL_POSITION_NED {position} {velocity}")
+            return
+        if self.position_at is not None and not self._reachable(position, now):
+            return
+        self.position_ned = np.array(position)
+        self.velocity_ned = np.array(velocity)
         self.position_at = now
         self._refresh(now)
 
+    def _reachable(self, position: tuple[float, float, float], now: float) -> bool:
+        """Whether ``position`` is where the vehicle can be by now. A jump is refused unless
+        the samples after it keep agreeing with it (an estimator reset, not a stray packet)."""
+        assert self.position_at is not None
+        last = (
+            float(self.position_ned[0]),
+            float(self.position_ned[1]),
+            float(self.position_ned[2]),
+        )
+        if inputs.reachable(last, position, now - self.position_at) is None:
+            self._jump = None
+            return True
+        if self._jump is not None:
+            where, at, count = self._jump
+            if inputs.reachable(where, position, now - at) is None:
+                if count + 1 >= inputs.JUMP_CONFIRM_SAMPLES:
+                    self._jump = None
+                    self._note(
+                        "warning",
+                        f"position estimate moved {math.dist(last, position):.1f} m at once "
+                        f"(an estimator reset?); taken after {count + 1} agreeing samples",
+                    )
+                    return True
+                self._jump = (position, now, count + 1)
+                return False
+        self._jump = (position, now, 1)
+        self._reject(
+            "implausible jump",
+            f"LOCAL_POSITION_NED {math.dist(last, position):.1f} m from the last one "
+            f"{now - self.position_at:.2f} s earlier",
+        )
+        return False
+
     def _on_attitude(self, msg: Message, now: float) -> None:
-        self.attitude_ned = np.array([msg.roll, msg.pitch, msg.yaw], dtype=float)
+        angles = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+        kind = inputs.attitude(*angles)
+        if kind is not None:
+            self._reject(kind, f"ATTITUDE {angles}")
+            return
+        self.attitude_ned = np.array(angles)
         self.attitude_at = now
         self._refresh(now)
 
+    def _geodetic(
+        self, name: str, lat: int, lon: int, alt: int
+    ) -> tuple[float, float, float] | None:
+        """A message's degE7 / mm geodetic position, or None (counted) if implausible."""
+        point = (lat * 1e-7, lon * 1e-7, alt * 1e-3)
+        kind = inputs.geodetic(*point)
+        if kind is not None:
+            self._reject(kind, f"{name} {point}")
+            return None
+        return point
+
     def _on_gps_global_origin(self, msg: Message, now: float) -> None:
-        self._set_origin(
-            (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3), "GPS_GLOBAL_ORIGIN"
-        )
+        origin = self._geodetic("GPS_GLOBAL_ORIGIN", msg.latitude, msg.longitude, msg.altitude)
+        if origin is not None:
+            self._set_origin(origin, "GPS_GLOBAL_ORIGIN")
 
     def _on_home_position(self, msg: Message, now: float) -> None:
-        home = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-        self._set_origin(_origin_from(home, (msg.x, msg.y, msg.z)), "HOME_POSITION")
+        home = self._geodetic("HOME_POSITION", msg.latitude, msg.longitude, msg.altitude)
+        local = (float(msg.x), float(msg.y), float(msg.z))
+        if home is not None and inputs.local_state(local, (0.0,) * 3, self.max_position_m):
+            self._reject("home position out of range", f"HOME_POSITION local {local}")
+        elif home is not None:
+            self._set_origin(_origin_from(home, local), "HOME_POSITION")
 
     def _on_global_position(self, msg: Message, now: float) -> None:
         if self.position_at is None:
             return
-        here = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
-        self._set_origin(_origin_from(here, tuple(self.position_ned)), "GLOBAL_POSITION_INT")
+        here = self._geodetic("GLOBAL_POSITION_INT", msg.lat, msg.lon, msg.alt)
+        if here is not None:
+            self._set_origin(_origin_from(here, tuple(self.position_ned)), "GLOBAL_POSITION_INT")
 
     def _on_command_ack(self, msg: Message, now: float) -> None:
-        if msg.target_system not in (0, self.gcs_sysid):
-            return  # an ACK for another GCS on the same link
+        if msg.target_system not in (0, self.gcs_sysid) or msg.command not in self._issued:
+            return  # an ACK for another GCS on the same link, or for nothing we asked
         try:
             result = px4.AckResult(msg.result)
         except ValueError:
@@ -234,16 +337,39 @@ class Vehicle:
             return
         self.acks[msg.command] = result
         for pending in self._pending:
-            if pending.command == msg.command:
+            if pending.command == msg.command and pending.sent_at is not None:
                 self._pending.remove(pending)
                 if result != px4.AckResult.ACCEPTED:
                     self._note("warning", f"{pending.label} refused: {result.name}")
                 break
+        self._send_window(now)
 
     def _on_param_value(self, msg: Message, now: float) -> None:
         name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+        if name not in px4.READ_PARAMS:
+            return
+        value = px4.param_from_wire(msg.param_value, msg.param_type)
+        kind = inputs.parameter(name, value)
+        if kind is None:
+            self.params[name] = value
+        else:
+            self.rejected[kind] += 1
+            if name in self.params:
+                return  # keep what was read (or defaulted) before
+            default = px4.PARAM_DEFAULTS[name][1]
+            low, high = px4.READ_PARAMS[name]
+            self.params[name] = default
+            self._note(
+                "warning",
+                f"{name} = {value!r} is outside PX4's range {low:g}-{high:g}; "
+                f"using the default {default:g}",
+            )
         if name == HOVER_PARAM:
-            self.hover_thrust = px4.param_from_wire(msg.param_value, msg.param_type)
+            self.hover_thrust = self.params[name]
+
+    def param(self, name: str) -> float:
+        """One of px4.READ_PARAMS as this vehicle reported it, PX4's default until then."""
+        return self.params.get(name, px4.PARAM_DEFAULTS[name][1])
 
     def _on_statustext(self, msg: Message, now: float) -> None:
         text = msg.text.rstrip("\x00").rstrip("\t")
@@ -253,11 +379,17 @@ class Vehicle:
 
     # ------------------------------------------------------------------ helpers
     def _set_origin(self, origin: tuple[float, float, float], source: str) -> None:
+        lat, lon, alt = origin
+        origin = (lat, (lon + 180.0) % 360.0 - 180.0, alt)  # a derived origin may cross 180 deg
+        kind = inputs.geodetic(*origin)
+        if kind is not None:  # a fix and a local position each plausible, their origin not
+            self._reject(kind, f"local origin {origin} from {source}")
+            return
         rank = ("GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN")
         if self.origin_source is not None and rank.index(source) < rank.index(self.origin_source):
             return
         if self.origin_source != source:
-            self._note("info", f"local origin from {source}: {origin[0]:.7f}, {origin[1]:.7f}")
+            self._note("detail", f"local origin from {source}: {origin[0]:.7f}, {origin[1]:.7f}")
         self.origin, self.origin_source = origin, source
 
     def _refresh(self, now: float) -> None:
@@ -265,17 +397,47 @@ class Vehicle:
             self.stale = False
             self._note("info", "state fresh again")
 
+    def stream_intervals(self) -> list[tuple[str, int, float]]:
+        """(label, message id, SET_MESSAGE_INTERVAL interval in us, -1 for off) of every stream
+        the GCS sets: the state at ``state_rate_hz``, and the rest as ``streams`` says."""
+        state = dict.fromkeys(px4.CONTROL_STREAM_RATES_HZ, self.state_rate_hz)
+        if self.streams == "minimal":
+            rates = {name: 0.0 for name in px4.DEFAULT_STREAM_RATES_HZ if name != "HEARTBEAT"}
+            rates |= MINIMAL_HEALTH_HZ | state
+        else:
+            rates = state | SLOW_STREAMS_HZ | {name: 0.0 for name in TRIMMED_STREAMS}
+        out = []
+        for name, rate in rates.items():
+            msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
+            if msg_id is not None:
+                label = f"{name} at {rate:g} Hz" if rate > 0 else f"{name} off"
+                out.append((label, msg_id, 1e6 / rate if rate > 0 else -1.0))
+        return out
+
+    def stream_requests(self) -> list[Message]:
+        """The SET_MESSAGE_INTERVALs of :meth:`stream_intervals` as bare messages, untracked: for
+        a vehicle heard on a slow link before its heartbeat, whose default streams drown it."""
+        return [
+            mavlink.MAVLink_command_long_message(
+                self.sysid,
+                px4.MAV_COMP_ID_AUTOPILOT1,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                msg_id,
+                interval,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+            for _, msg_id, interval in self.stream_intervals()
+        ]
+
     def _on_connect(self, now: float) -> None:
         """What the GCS asks of a newly heard PX4: the control streams (and no others it does
         not read), the origin, and (in :meth:`poll`) the hover thrust."""
-        rates = {**px4.CONTROL_STREAM_RATES_HZ, **SLOW_STREAMS_HZ}
-        rates |= {name: 0.0 for name in TRIMMED_STREAMS}
-        for name, rate in rates.items():
-            msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}", None)
-            if msg_id is None:
-                continue
-            interval = 1e6 / rate if rate > 0 else -1.0  # -1: off (PX4: 0 Hz)
-            label = f"{name} at {rate:g} Hz" if rate > 0 else f"{name} off"
+        for label, msg_id, interval in self.stream_intervals():
             self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, now, label, msg_id, interval)
         for name in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN"):
             msg_id = getattr(mavlink, f"MAVLINK_MSG_ID_{name}")
@@ -285,12 +447,24 @@ class Vehicle:
     def command(self, command: int, now: float, label: str, *params: float) -> None:
         """Queue COMMAND_LONG ``command`` (params padded with 0), tracked until its ACK."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self._issued.add(command)
         self.acks.pop(command, None)
         msg = mavlink.MAVLink_command_long_message(
             self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, command, 0, *p
         )
-        self._pending.append(_Pending(msg, command, label, now))
-        self._outbox.append(msg)
+        self._pending.append(_Pending(msg, command, label, None))
+        self._send_window(now)
+
+    def _send_window(self, now: float) -> None:
+        """Send waiting commands while fewer than ``command_window`` await their ACK."""
+        in_flight = sum(p.sent_at is not None for p in self._pending)
+        for pending in self._pending:
+            if self.command_window is not None and in_flight >= self.command_window:
+                return
+            if pending.sent_at is None:
+                pending.sent_at = now
+                in_flight += 1
+                self._outbox.append(pending.msg)
 
     def set_mode(self, custom_mode: int, now: float) -> None:
         """DO_SET_MODE(1, main, sub): PX4 accepts OFFBOARD before any setpoint (FACTS.md)."""
@@ -322,7 +496,7 @@ class Vehicle:
     def poll(self, now: float) -> None:
         """Time passes: retry unanswered commands and the hover-thrust read, track staleness."""
         for pending in list(self._pending):
-            if now - pending.sent_at < self.command_timeout_s:
+            if pending.sent_at is None or now - pending.sent_at < self.command_timeout_s:
                 continue
             if pending.attempts >= self.command_attempts:
                 self._pending.remove(pending)
@@ -335,29 +509,30 @@ class Vehicle:
             # MAVLink's command protocol: a retry repeats the command with confirmation + 1.
             pending.msg.confirmation = pending.attempts - 1
             self._outbox.append(pending.msg)
+        self._send_window(now)
+        unread = [name for name in px4.READ_PARAMS if name not in self.params]
         if (
             self._connected
-            and self.hover_thrust is None
+            and unread
             and (self._param_asked_at is None or now - self._param_asked_at >= self.param_period_s)
         ):
             self._param_asked_at = now
-            self._outbox.append(
-                mavlink.MAVLink_param_request_read_message(
-                    self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, HOVER_PARAM.encode(), -1
+            for name in unread:
+                self._outbox.append(
+                    mavlink.MAVLink_param_request_read_message(
+                        self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, name.encode(), -1
+                    )
                 )
-            )
-        if self.commanded and self.link_age(now) > self.lost_after_s:
+        if self._connected and not self.lost and self.link_age(now) > self.lost_after_s:
             # Nothing heard at all (killed, out of range): PX4 flies its own failsafe; the
-            # sequence must neither wait for it nor command it again.
-            self.commanded = False
-            self.released = True
+            # sequence must neither wait for it nor command it again, in any phase.
+            self.lost = True
+            self.lost_events += 1
+            if self.commanded:
+                self.commanded = False
+                self.released = True
             self._note("error", f"link lost (nothing heard for {self.lost_after_s:g} s)")
-        fresh = (
-            self.position_at is not None
-            and self.attitude_at is not None
-            and now - min(self.position_at, self.attitude_at) <= self.stale_after_s
-        )
-        if self.has_state() and not fresh and not self.stale:
+        if self.has_state() and self.state_age(now) > self.stale_after_s and not self.stale:
             self.stale = True
             self.stale_events += 1
             self._note("warning", f"state stale (no position/attitude for {self.stale_after_s} s)")
@@ -372,6 +547,8 @@ def _origin_from(
 
 
 def _enum_name(enum: type[IntEnum], value: int | None) -> str:
+    if value is None:  # what enum(None) would raise ValueError for, named the same
+        return str(value)
     try:
         return enum(value).name
     except ValueError:

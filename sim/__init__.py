@@ -1,3 +1,5 @@
 """Bundled emulator (N quadrotors of the paper's model, PX4-like over MAVLink) and the study."""
 
-__version__ = "0.1.0"
+from gcs import __version__  # one version for both packages (pyproject reads it too)
+
+__all__ = ["__version__"]

@@ -1,4 +1,5 @@
-"""``python -m sim``: ``study`` (the offline reproduction) and ``serve`` (the MAVLink emulator)."""
+"""``python -m sim``: ``study`` (the offline reproduction), ``serve`` (the MAVLink emulator),
+``sweep`` and ``sweep-report`` (robustness sweeps on Dask, docs/sweeps.md)."""
 
 from __future__ import annotations
 
@@ -6,17 +7,20 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 import sim
+from gcs import figures as gcs_figures
 from gcs.bundled import missions_dir
-from gcs.mission import Mission, MissionError, load_mission
-from sim import serve
-from sim.inner import ATTITUDE_LOOPS
-from sim.study import CONDITIONS
+from gcs.core.mission import LAWS, Mission, MissionError, load_mission
+from sim.emulator import serve
+from sim.model.inner import ATTITUDE_LOOPS
+from sim.study.runner import CONDITIONS
+from sim.sweep import cli as sweep_cli
 
 
 def _missions(names: list[str]) -> list[Path]:
@@ -25,7 +29,7 @@ def _missions(names: list[str]) -> list[Path]:
     return sorted(missions_dir().glob("*.toml"))
 
 
-def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _study_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("study", help="reproduce the paper's study offline (Tables 6-8, Figs. 3-8)")
     p.add_argument(
         "missions",
@@ -36,7 +40,7 @@ def _study_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--adjacency", choices=("constant", "weighted", "both"), default="both")
     p.add_argument(
         "--law",
-        choices=("paper", "literal", "improved"),
+        choices=LAWS,
         default=None,
         help="override each mission's control.law",
     )
@@ -109,32 +113,40 @@ def _variants(path: Path, args: argparse.Namespace) -> list[Mission]:
     return [base.with_adjacency(m) for m in modes]
 
 
+def _error(message: str) -> int:
+    """A user mistake: its lines on stderr as they are (never wrapped, no markup), exit code 2."""
+    print(message, file=sys.stderr)
+    return 2
+
+
 def study(args: argparse.Namespace, console: Console) -> int:
     """Run every mission x adjacency, print the tables, write JSON and figures."""
-    from sim import figures, tables
-    from sim import study as runner
+    from sim.study import runner, tables
+
+    figures: ModuleType | None = None
+    if not args.no_figures:
+        try:
+            gcs_figures.pyplot()
+        except gcs_figures.FiguresUnavailable as exc:
+            return _error(f"the study's {exc} (or pass --no-figures)")
+        from sim.study import figures
 
     if args.duration is not None and args.duration <= 0:
-        console.print("[red]--duration: expected a positive number of seconds")
-        return 2
-    if args.control_rate is not None and args.control_rate <= 0:
-        console.print("[red]--control-rate: expected a positive rate in Hz")
-        return 2
+        return _error(f"--duration: expected a positive number of seconds, got {args.duration:g}")
+    if args.control_rate is not None and not args.control_rate > 0:
+        return _error(f"--control-rate: expected a positive rate in Hz, got {args.control_rate:g}")
     try:
         missions = [m for path in _missions(args.missions) for m in _variants(path, args)]
-    except MissionError as exc:
-        console.print(str(exc), style="red", markup=False, highlight=False)
-        return 2
+    except MissionError as exc:  # a bad file, or a bad override of a good one
+        return _error(str(exc))
     if not missions:
-        console.print(f"[red]no mission files found in {missions_dir()}")
-        return 2
+        return _error(f"no mission files found in {missions_dir()}")
     other: list[dict[str, Any]] = []
     if args.compare is not None:
         try:
             other = json.loads(args.compare.read_text(encoding="utf-8"))["runs"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            console.print(f"[red]--compare {args.compare}: expected a study's JSON ({exc})")
-            return 2
+            return _error(f"--compare {args.compare}: expected a study's JSON ({exc})")
     total = sum(round(m.duration_s / m.run.step_s) + 1 for m in missions)
     results = []
     columns = (
@@ -171,7 +183,7 @@ def study(args: argparse.Namespace, console: Console) -> int:
     json_path = args.json or args.out / "study.json"
     runner.write_json(results, json_path)
     console.print(f"JSON: {json_path}")
-    if not args.no_figures:
+    if figures is not None:
         for r in results:
             figures.write_figures(r, args.out)
         console.print(f"figures: {args.out}/")
@@ -184,11 +196,16 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _study_parser(sub)
     serve.add_arguments(sub.add_parser("serve", help="run the MAVLink emulator"))
+    sweep_cli.add_parsers(sub)
     args = parser.parse_args(argv)
     # Tables are wide; keep them whole when the output is a file or a pipe.
     console = Console() if sys.stdout.isatty() else Console(width=180)
     if args.command == "study":
         return study(args, console)
+    if args.command == "sweep":
+        return sweep_cli.sweep(args, console, missions_dir())
+    if args.command == "sweep-report":
+        return sweep_cli.sweep_report(args, console)
     return int(serve.run(args))
 
 

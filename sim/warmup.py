@@ -7,17 +7,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs import law
 from gcs.bundled import missions_dir
-from gcs.formation import Formation
-from gcs.mission import load_mission
-from sim import study
-from sim.fleet import Fleet, FleetOptions
+from gcs.core import law
+from gcs.core.formation import Formation
+from gcs.core.mission import load_mission
+from sim.emulator.fleet import EmulatedFleet, FleetOptions
+from sim.study import runner as study
 
 
 def main() -> None:
     mission = load_mission(missions_dir() / "tetrahedron.toml")
-    Fleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
+    EmulatedFleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
     n = mission.n
     for name in ("paper", "improved"):
         m = mission.with_law(name)

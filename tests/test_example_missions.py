@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs import topology
-from gcs.mission import Mission, load_mission
-from sim import study
+from gcs.core import topology
+from gcs.core.mission import Mission, load_mission
+from sim.study import runner as study
 
 MISSIONS = Path(__file__).resolve().parent.parent / "missions"
 EXAMPLES = ("square-pyramid", "ring-12")

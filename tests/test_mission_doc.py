@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from gcs import mission_doc
-from gcs.mission import Mission
+from gcs.core import mission_doc
+from gcs.core.mission import Mission
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "missions.md"
-REGENERATE = "python -m gcs.mission_doc > docs/missions.md"
+REGENERATE = "python -m gcs.core.mission_doc > docs/missions.md"
 
 
 def _models(model: type[BaseModel], path: str) -> list[tuple[str, type[BaseModel]]]:
@@ -40,7 +40,7 @@ def test_committed_doc_is_the_generators_output() -> None:
 
 def test_module_entry_point_prints_the_doc() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "gcs.mission_doc"],
+        [sys.executable, "-m", "gcs.core.mission_doc"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -85,10 +85,10 @@ def test_every_key_has_a_meaning_and_a_row(path: str, model: type[BaseModel]) ->
 def test_rows_carry_type_unit_default_and_meaning() -> None:
     doc = DOC.read_text(encoding="utf-8")
     assert (
-        "| `range_m` | float > 0 | m | **required** "
+        "| `range_m` | float > 0, <= 1000000.0 | m | **required** "
         "| R: an edge carries information while in range |" in doc
     )
-    assert "| `mass_kg` | float > 0 | kg | `0.5` | m, vehicle mass |" in doc
+    assert "| `mass_kg` | float >= 0.001, <= 10000.0 | kg | `0.5` | m, vehicle mass |" in doc
     assert '| `law` | one of `"paper"`, `"literal"`, `"improved"` |  | `"improved"` |' in doc
     assert "| `max_tilt_deg` | float > 0, < 90 | deg | `35.0` |" in doc
     assert "| `sysids` | array of (integer >= 1, <= 254), or absent |  | absent |" in doc

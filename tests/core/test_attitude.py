@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from sim.attitude import attitude_inputs, bandwidth_attitude_gains, paper_attitude_gains
-from sim.dynamics import Airframe, derivative, initial_state
+from sim.model.attitude import attitude_inputs, bandwidth_attitude_gains, paper_attitude_gains
+from sim.model.dynamics import derivative, initial_state, paper_airframe
 
-AF = Airframe()
+AF = paper_airframe()
 
 
 def test_closed_loop_error_dynamics_are_the_designed_ones():

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from gcs.mission import load_mission
-from sim import metrics, study
+from gcs.core import metrics
+from gcs.core.mission import load_mission
+from sim.study import runner as study
 
 MISSIONS = ["tetrahedron", "octahedron", "cube"]
 ADJACENCY = ["constant", "weighted"]

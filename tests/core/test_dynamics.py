@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from sim.dynamics import Airframe, derivative, initial_state, rk4_step
+from sim.model.dynamics import derivative, initial_state, paper_airframe, rk4_step
 
-AF = Airframe()
+AF = paper_airframe()
 
 
 def _zeros(n):

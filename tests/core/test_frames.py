@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gcs import frames
+from gcs.core import frames
 
 RNG = np.random.default_rng(3)
 

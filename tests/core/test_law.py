@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from gcs import law
-from gcs.formation import law_params
-from gcs.mission import load_mission
+from gcs.core import law
+from gcs.core.formation import law_params
+from gcs.core.mission import load_mission
 
 RNG = np.random.default_rng(7)
 

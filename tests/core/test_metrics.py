@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from sim import metrics
+from gcs.core import metrics
 
 
 def test_settling_time_is_the_last_entry_into_the_band():

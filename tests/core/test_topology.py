@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from gcs import topology
-from gcs.mission import load_mission
+from gcs.core import topology
+from gcs.core.mission import load_mission
 
 ALL = np.ones(3, dtype=np.bool_)
 # 0 hears 1 and 2; 1 hears 2; vehicle 2 is the root

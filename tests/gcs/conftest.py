@@ -9,7 +9,7 @@ from typing import Any
 import pytest_asyncio
 from e2e_harness import Emulator
 
-from gcs.mission import Mission
+from gcs.core.mission import Mission
 
 
 @pytest_asyncio.fixture

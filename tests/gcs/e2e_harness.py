@@ -22,10 +22,10 @@ from typing import Any
 from rich.console import Console
 from udp_ports import free_udp_ports
 
-from gcs.mission import Mission, load_mission
+from gcs.core.mission import Mission, load_mission
 from gcs.sequence import Phase
 from gcs.station import Options, Station
-from sim.inner import AttitudeLoopKind
+from sim.model.inner import AttitudeLoopKind
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSIONS = ROOT / "missions"
@@ -150,7 +150,7 @@ def formation_time(station: Station) -> float:
 
 def offline_rmse(mission: Mission, attitude_loop: AttitudeLoopKind = "mission") -> list[float]:
     """Each vehicle's positional RMSE in the offline study of ``mission``."""
-    from sim import study
+    from sim.study import runner as study
 
     run = study.run(mission, attitude_loop=attitude_loop)
     return [u["pos_rmse_m"] for u in run.summary()["uavs"]]
@@ -159,3 +159,27 @@ def offline_rmse(mission: Mission, attitude_loop: AttitudeLoopKind = "mission") 
 def flight_budget(mission: Mission) -> float:
     """Wall seconds a whole flight may take: connect, goto, formation, landing."""
     return (60.0 + mission.duration_s + 60.0) / speed_for(mission) + 30.0
+
+
+async def fly_in_formation(
+    emu: Emulator, tmp: Path, extra: list[str] | None = None
+) -> tuple[asyncio.subprocess.Process, list[str]]:
+    """``python -m gcs fly`` of the emulator's mission as a process, on its clock, logging to
+    ``tmp``; returns once its stderr says "step formation" (the process and what it said)."""
+    cmd = [sys.executable, "-m", "gcs", "fly", str(emu.path)]
+    for url in emu.urls:
+        cmd += ["--connect", url]
+    cmd += ["--time-scale", str(emu.speed), "--clock", "vehicle"]
+    # --json: the report on stdout as well; --no-plot: the figures are tested on their own.
+    cmd += ["--log", str(tmp), "--no-status", "--no-plot", "--json", *(extra or [])]
+    proc = await asyncio.create_subprocess_exec(
+        *cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT
+    )
+    assert proc.stderr is not None and proc.stdout is not None
+    seen: list[str] = []
+    async with asyncio.timeout(flight_budget(load_mission(emu.path))):
+        while "step formation" not in "".join(seen):
+            line = (await proc.stderr.readline()).decode()
+            assert line, "".join(seen)
+            seen.append(line)
+    return proc, seen

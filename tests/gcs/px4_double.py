@@ -16,7 +16,8 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, px4
+from gcs.core import frames
+from gcs.mavlink import px4
 
 HOME = (47.397742, 8.545594, 488.0)
 
@@ -37,6 +38,7 @@ class Px4Double:
         self.next_beat = 0.0
         self.alive = True  # False: silent both ways (killed)
         self.deny_arm = False
+        self.hover_param = 0.5  # what it answers for MPC_THR_HOVER
         self.silent_streams = False
         self.commands: list[int] = []
         self.armed_at = math.inf
@@ -80,9 +82,21 @@ class Px4Double:
                     np.array([msg.vx, msg.vy, msg.vz]),
                 )
             return []
+        if kind == "SET_ATTITUDE_TARGET":
+            # Thrust along the body's down axis (FRD in NED), PX4 hovering at MPC_THR_HOVER.
+            self.last_setpoint, self.position_sp = t, None
+            w, x, y, z = msg.q
+            down = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+            thrust = msg.thrust / px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1] * 9.81
+            self.a = -thrust * down + np.array([0.0, 0.0, 9.81])
+            return []
         if kind == "PARAM_REQUEST_READ":
             return [
-                self._out(mavlink.MAVLink_param_value_message(msg.param_id.encode(), 0.5, 9, 1, 0))
+                self._out(
+                    mavlink.MAVLink_param_value_message(
+                        msg.param_id.encode(), self.hover_param, 9, 1, 0
+                    )
+                )
             ]
         if kind != "COMMAND_LONG" or msg.target_system != self.sysid:
             return []

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs import placement, px4
+from gcs import placement
+from gcs.mavlink import px4
 from gcs.vehicle import Vehicle
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "gcs"

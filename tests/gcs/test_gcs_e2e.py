@@ -22,6 +22,7 @@ from e2e_harness import (
     MISSIONS,
     ROOT,
     flight_budget,
+    fly_in_formation,
     formation_time,
     mission_of,
     offline_rmse,
@@ -165,7 +166,8 @@ async def test_killed_vehicle_drops_out_and_the_rest_keep_formation(
     report = await asyncio.wait_for(flight, flight_budget(mission))
     killed = report["vehicles"][3]
     assert killed["stale_events"] >= 1 and report["released"] == [4], report
-    assert report["outcome"] == "ok", report["failure"]
+    # The formation flew to its end without vehicle 4: degraded, not ok (docs/security.md).
+    assert report["outcome"] == "degraded" and report["reasons"] == {"4": ["link lost"]}, report
     others = [f for k, f in enumerate(settled(report)) if k != 3]
     assert all(f is not None and f < 0.10 for f in others), others
     assert "link lost" in station.console.file.getvalue()
@@ -199,21 +201,7 @@ async def test_ctrl_c_lands_everyone(emulator: Callable[..., Any], tmp_path: Pat
     """SIGINT to a ``python -m gcs fly`` process mid-formation: everyone lands, exit code 130."""
     mission = mission_of("tetrahedron")
     emu = await emulator(mission, MISSIONS / "tetrahedron.toml")
-    cmd = [sys.executable, "-m", "gcs", "fly", str(MISSIONS / "tetrahedron.toml")]
-    for url in emu.urls:
-        cmd += ["--connect", url]
-    cmd += ["--law", "improved", "--time-scale", str(emu.speed), "--clock", "vehicle"]
-    cmd += ["--log", str(tmp_path), "--no-status"]
-    proc = await asyncio.create_subprocess_exec(
-        *cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT
-    )
-    assert proc.stderr is not None and proc.stdout is not None
-    seen: list[str] = []
-    async with asyncio.timeout(flight_budget(mission)):
-        while "step formation" not in "".join(seen):
-            line = (await proc.stderr.readline()).decode()
-            assert line, "".join(seen)
-            seen.append(line)
+    proc, _ = await fly_in_formation(emu, tmp_path, ["--law", "improved"])
     proc.send_signal(signal.SIGINT)
     stdout, stderr = await asyncio.wait_for(proc.communicate(), flight_budget(mission))
     assert proc.returncode == 130, stderr.decode()
@@ -224,27 +212,58 @@ async def test_ctrl_c_lands_everyone(emulator: Callable[..., Any], tmp_path: Pat
     assert (tmp_path / "flight.tlog").stat().st_size > 0 and (tmp_path / "ticks.csv").exists()
 
 
-@pytest.mark.asyncio
-@pytest.mark.timeout(300)
-async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
-    """``python -m gcs demo`` (the README's main command) on private ports: it starts the
-    emulator, flies, lands, and reports every vehicle's RMSE beside the offline study's."""
-    mission = mission_of("tetrahedron")
+async def _demo(name: str, log: Path, *extra: str) -> tuple[bytes, bytes]:
+    """``python -m gcs demo`` of a shipped mission on private ports at speed 2, exit code 0;
+    its stdout and stderr."""
+    mission = mission_of(name)
     gcs_base, vehicle_base = free_udp_ports(mission.n), free_udp_ports(mission.n)
-    cmd = [sys.executable, "-m", "gcs", "demo", str(MISSIONS / "tetrahedron.toml")]
-    cmd += ["--speed", "2", "--no-status", "--log", str(tmp_path)]
+    cmd = [sys.executable, "-m", "gcs", "demo", str(MISSIONS / f"{name}.toml")]
+    cmd += ["--speed", "2", "--no-status", "--log", str(log), *extra]
     cmd += [f"--connect=udpin://127.0.0.1:{gcs_base + i}" for i in range(mission.n)]
     cmd += [f"--sim-arg=--local-port={vehicle_base}", f"--sim-arg=--remote-port={gcs_base}"]
     cmd += ["--sim-arg=--remote-port-max=65535"]
     proc = await asyncio.create_subprocess_exec(
         *cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT
     )
-    stdout, stderr = await asyncio.wait_for(proc.communicate(), flight_budget(mission))
+    stdout, stderr = await asyncio.wait_for(proc.communicate(), flight_budget(mission) + 120.0)
     assert proc.returncode == 0, stderr.decode()[-3000:]
+    return stdout, stderr
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(300)
+async def test_demo_sets_the_flight_beside_the_study(tmp_path: Path) -> None:
+    """``python -m gcs demo`` (the README's main command) on private ports: it starts the
+    emulator, flies, lands, and reports every vehicle's RMSE beside the offline study's."""
+    stdout, stderr = await _demo("tetrahedron", tmp_path, "--no-plot", "--json")
     report = json.loads(stdout)
     assert report == json.loads((tmp_path / "report.json").read_text())
     assert report["study"] == {"conditions": "px4", "law": "improved", "adjacency": "constant"}
     ratios = [v["pos_rmse_m"] / v["study_pos_rmse_m"] for v in report["vehicles"]]
     assert all(abs(r - 1.0) <= 0.2 for r in ratios), ratios
     # The table's column heads wrap on an 80-column pipe: look for the word, not the layout.
-    assert "study" in stderr.decode().split("logs and report in")[0]
+    assert "study" in stderr.decode().split("ok: logs and report in")[0]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(400)
+async def test_the_cube_demo_tells_its_flight_in_about_40_lines(tmp_path: Path) -> None:
+    """What a person reads after ``python -m gcs demo`` (the cube, 8 vehicles): events of many
+    vehicles as one line each, the report as its table, and a last line with the outcome and
+    where the logs, figures and report are; every notice is still in events.log, the report in
+    report.json, and the figures are written."""
+    stdout, stderr = await _demo("cube", tmp_path)
+    lines = (stdout + stderr).decode().splitlines()
+    print("\n".join(lines))
+    assert len(lines) <= 40, len(lines)
+    assert lines[-1] == f"ok: logs, figures and report in {tmp_path}"
+    assert any(line.startswith("vehicles 1-8: ") and "OFFBOARD, armed" in line for line in lines)
+    events = (tmp_path / "events.log").read_text()
+    for sysid in range(1, 9):
+        assert f"vehicle {sysid}: connected" in events
+        assert f"vehicle {sysid}: local origin from" in events  # a detail: the log only
+    assert "local origin" not in "\n".join(lines)
+    assert json.loads((tmp_path / "report.json").read_text())["outcome"] == "ok"
+    assert (tmp_path / "mission.toml").read_text().startswith("# ")
+    for name in ("flight-trajectories.png", "flight-errors.png", "flight-link.png"):
+        assert (tmp_path / name).stat().st_size > 40_000, name

@@ -14,8 +14,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
 
-from gcs import px4
-from gcs.codec import (
+from gcs.mavlink import link as link_module
+from gcs.mavlink import px4
+from gcs.mavlink.codec import (
     BAD_SIGNATURE,
     UNKNOWN_MESSAGE,
     PeerCodec,
@@ -25,8 +26,8 @@ from gcs.codec import (
     signing_rejection,
     signing_timestamp,
 )
-from gcs.link import Link
-from gcs.urls import Endpoint, LinkError, parse_url
+from gcs.mavlink.link import Link
+from gcs.mavlink.urls import Endpoint, LinkError, parse_url
 from gcs.vehicle import Vehicle
 
 KEY = bytes(range(32))
@@ -83,6 +84,8 @@ def raw_packet(msg: mavlink.MAVLink_message, sysid: int = 1, key: bytes | None =
             "serial_flowcontrol:///dev/ttyS1:921600",
             Endpoint("serial_flowcontrol", "/dev/ttyS1", 921600),
         ),
+        ("serial://COM3:57600", Endpoint("serial", "COM3", 57600)),  # Windows, MAVSDK's spelling
+        ("serial://com12", Endpoint("serial", "com12", 57600)),
         (  # a by-path name keeps its own colons; the baud is the last :DIGITS
             "serial:///dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0:115200",
             Endpoint("serial", "/dev/serial/by-path/pci-0000:00:14.0-usb-0:2:1.0-port0", 115200),
@@ -98,7 +101,10 @@ def test_parse_url_accepts_mavsdk_spellings(url: str, endpoint: Endpoint) -> Non
     ("url", "expected"),
     [
         ("tcp:/x", "expected udpin://HOST:PORT, udpout://HOST:PORT, tcpin://HOST:PORT"),
-        ("udp://127.0.0.1:1", r"or serial:///dev/DEVICE\[:BAUD\]$"),
+        (
+            "udp://127.0.0.1:1",
+            r"or serial:///dev/DEVICE\[:BAUD\] \(serial://COMn\[:BAUD\] on Windows\)$",
+        ),
         ("/dev/ttyUSB0", "expected udpin://HOST:PORT"),
         ("udpin://127.0.0.1", "expected HOST:PORT with a port in 1..65535"),
         ("udpin://:5", "expected HOST:PORT"),
@@ -109,7 +115,9 @@ def test_parse_url_accepts_mavsdk_spellings(url: str, endpoint: Endpoint) -> Non
         ("tcp://0.0.0.0:5760", "0.0.0.0 is for listening"),
         ("udpout://0.0.0.0:14550", r"listening \(udpin://0\.0\.0\.0:14550\)"),
         ("serial://dev/ttyUSB0:57600", r"expected serial:///dev/DEVICE\[:BAUD\] \(a path\)"),
-        ("serial://COM3:57600", "expected serial:///dev/DEVICE"),
+        ("serial://dev/ttyUSB0", r"\(a path\) or serial://COMn\[:BAUD\]$"),
+        ("serial://COM0:57600", "expected serial:///dev/DEVICE"),  # Windows counts from COM1
+        ("serial://C:/dev/tty:57600", "expected serial:///dev/DEVICE"),
         ("serial://", "expected serial:///dev/DEVICE"),
         ("serial:///dev/ttyUSB0:12345", "baud 12345 is not a standard rate"),
     ],
@@ -177,7 +185,7 @@ async def test_malformed_datagrams_are_counted_and_dropped(
     corrupt = bytearray(good)
     corrupt[-1] ^= 0xFF  # CRC
     try:
-        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+        with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
             for data in (b"hello, not mavlink", bytes(corrupt), good[:7], good):
                 sock.sendto(data, ("127.0.0.1", port))
             await inbox.wait_for(1)
@@ -234,7 +242,7 @@ async def test_signing_rejects_unsigned_injection() -> None:
 @pytest.mark.timeout(20)
 async def test_station_keeps_its_report_when_a_link_cannot_open(tmp_path: Path) -> None:
     """A port already taken: the error propagates, yet report.json and the tlog are written."""
-    from gcs.mission import load_mission
+    from gcs.core.mission import load_mission
     from gcs.station import Options, Station
 
     mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
@@ -397,10 +405,10 @@ async def test_a_wrong_key_flood_logs_once_then_summaries_and_counts_everything(
             sock.sendto(raw_packet(heartbeat(), key=WRONG), ("127.0.0.1", port))
         sock.sendto(genuine.encode(heartbeat()), ("127.0.0.1", port))
         await inbox.wait_for(received)
-        return [r.getMessage() for r in caplog.records if r.name == "gcs.link"]
+        return [r.getMessage() for r in caplog.records if r.name == "gcs.mavlink.link"]
 
     try:
-        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+        with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
             (first,) = await batch(50, 1)
             assert first.startswith(f"{url}: rejected by signing from {peer} (")
             assert (
@@ -413,7 +421,7 @@ async def test_a_wrong_key_flood_logs_once_then_summaries_and_counts_everything(
             ]
             assert len(await batch(2, 3)) == 2  # within the period: held
             gcs.close()
-        warnings = [r.getMessage() for r in caplog.records if r.name == "gcs.link"]
+        warnings = [r.getMessage() for r in caplog.records if r.name == "gcs.mavlink.link"]
         assert warnings[2:] == [
             f"{url}: {peer}: 2 more rejected in the last 0 s (Invalid signature x2)"
         ]
@@ -439,13 +447,13 @@ async def test_a_gcs_without_a_key_hints_once_per_peer_that_signs(
     signer.bind(("127.0.0.1", 0))
     unsigned.bind(("127.0.0.1", 0))
     try:
-        with caplog.at_level(logging.WARNING, logger="gcs.link"):
+        with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
             for _ in range(3):
                 signer.sendto(signing.encode(heartbeat()), ("127.0.0.1", port))
                 unsigned.sendto(plain.encode(heartbeat()), ("127.0.0.1", port))
             await inbox.wait_for(6)
         assert sorted(m.get_srcSystem() for m, _ in inbox.messages) == [1, 1, 1, 2, 2, 2]
-        assert [r.getMessage() for r in caplog.records if r.name == "gcs.link"] == [
+        assert [r.getMessage() for r in caplog.records if r.name == "gcs.mavlink.link"] == [
             f"udpin://127.0.0.1:{port}: 127.0.0.1:{signer.getsockname()[1]} signs its packets "
             "(MAVLink 2 signing); if commands go unanswered, pass --signing-key"
         ]
@@ -454,3 +462,16 @@ async def test_a_gcs_without_a_key_hints_once_per_peer_that_signs(
         signer.close()
         unsigned.close()
         gcs.close()
+
+
+def test_a_flood_from_many_ports_keeps_a_bounded_set_of_peers() -> None:
+    """Issue 10: bounded memory per peer. Garbage and heartbeats from thousands of source ports
+    keep at most MAX_PEERS codecs and rejection records; the newest peer is always kept."""
+    inbox = Inbox()
+    gcs = Link(parse_url("udpin://127.0.0.1:14550"), inbox)  # never opened: bytes fed directly
+    good = raw_packet(heartbeat())
+    for port in range(5000):
+        gcs.received_bytes(good if port % 2 else b"garbage", ("127.0.0.1", 20000 + port))
+    assert len(gcs.peers) == link_module.MAX_PEERS
+    assert ("127.0.0.1", 24999) in gcs.peers and len(inbox.messages) == 2500
+    assert len(gcs.rejections._peers) <= link_module.MAX_PEERS

@@ -4,7 +4,7 @@
 PX4 SITL x4 (SIH). Each is flown again here, over real UDP, against the (PX4-like by default)
 emulator with the same mission, law and command, the law configured as it was then
 (tests/fixtures/px4/flights/missions). The figures are computed from both sides' ticks.csv by
-the same code (sim.fit.flight_metrics) and compared as fleet means (the mean over the four
+the same code (sim.study.fit.flight_metrics) and compared as fleet means (the mean over the four
 vehicles): the mean and RMS of the commanded acceleration's norm within 25 % of PX4's, the
 RMSE after 10 s within 25 % above and 35 % below (RMSE_BOUNDS says why). Final errors are one
 sample each of a process that wanders by as much as it is large (docs/px4-conformance.md,
@@ -31,8 +31,8 @@ import numpy as np
 import pytest
 from e2e_harness import ROOT, flight_budget, station_for
 
-from gcs.mission import load_mission
-from sim import fit
+from gcs.core.mission import load_mission
+from sim.study import fit
 
 pytestmark = pytest.mark.slow
 
@@ -73,7 +73,16 @@ async def test_captured_flight_flown_again_matches_px4(
     emu = await emulator(mission, path)
     station = station_for(mission, emu, tmp_path, command)
     report = await asyncio.wait_for(station.run(), flight_budget(mission))
-    assert report["outcome"] == "ok", report["failure"]
+    # The line flight's target ends on its fence (x = 60 m at 20 s), so its leading vehicles
+    # touch the fence at the end, as in the captured flight: degraded, for that reason only.
+    fence_only = folder == "line-improved-accel" and all(
+        why == ["outside the geofence"] for why in report["reasons"].values()
+    )
+    assert report["outcome"] == "ok" or (report["outcome"] == "degraded" and fence_only), (
+        report["failure"],
+        report["reasons"],
+        station.console.file.getvalue()[-3000:],  # type: ignore[attr-defined]
+    )
     ours = fleet_means(fit.flight_metrics(fit.read_ticks(tmp_path / "ticks.csv")))
     ticks = fit.load_flight(folder).ticks
     assert ticks is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 from collections.abc import Callable
@@ -10,11 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from px4_double import Px4Double
+from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import jit, px4
+from gcs import fleet as fleet_module
+from gcs import sequence as sequence_module
+from gcs import setpoints
+from gcs.core import jit
+from gcs.core.mission import Mission, load_mission
 from gcs.fleet import Fleet
-from gcs.mission import Mission, load_mission
-from gcs.sequence import Config, Phase, Sequence, Tick
+from gcs.mavlink import px4
+from gcs.sequence import TRANSITIONS, Config, Event, Phase, Sequence, Tick
+from gcs.vehicle import Vehicle
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 RATE = 50.0
@@ -37,6 +44,7 @@ class Flight:
         self.seq = Sequence.for_mission(mission, self.fleet, config)
         self.ticks: list[Tick] = []
         self.sent_after: dict[int, int] = {}
+        self.outgoing: list[mavlink.MAVLink_message] = []
 
     def run(
         self, hook: Callable[[float, Flight], None] | None = None, t_max: float = 120.0
@@ -50,6 +58,7 @@ class Flight:
             for vehicle, d in zip(self.fleet.slots, self.doubles, strict=True):
                 assert vehicle is not None
                 out, _ = vehicle.drain()
+                self.outgoing += out
                 for msg in out:
                     for reply in d.receive(msg, t):
                         vehicle.handle(reply, t)
@@ -186,13 +195,15 @@ def test_stale_vehicle_leaves_the_graph_and_fails_safe() -> None:
 
 def test_discovery_gives_slots_in_the_order_autopilots_are_heard() -> None:
     fleet = Fleet(2, None, np.zeros((2, 3)))
-    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is None  # telemetry alone: no slot
-    first = fleet.vehicle_for(7, is_autopilot_heartbeat=True)
-    second = fleet.vehicle_for(3, is_autopilot_heartbeat=True)
-    assert first is not None and second is not None
+    here = ("link", ("127.0.0.1", 14580))
+    # Telemetry alone takes no slot.
+    assert fleet.admit(7, False, here) == fleet_module.UNKNOWN_SYSID
+    first = fleet.admit(7, True, here)
+    second = fleet.admit(3, True, ("link", ("127.0.0.1", 14581)))
+    assert isinstance(first, Vehicle) and isinstance(second, Vehicle)
     assert (first.sysid, first.slot, second.sysid, second.slot) == (7, 0, 3, 1)
-    assert fleet.vehicle_for(9, is_autopilot_heartbeat=True) is None  # all slots taken
-    assert fleet.vehicle_for(7, is_autopilot_heartbeat=False) is first
+    assert fleet.admit(9, True, here) == fleet_module.UNKNOWN_SYSID  # all slots taken
+    assert fleet.admit(7, False, here) is first
     assert fleet.slots == [first, second]
 
 
@@ -205,7 +216,7 @@ def test_vehicles_starting_on_the_ground_are_armed_after_goto() -> None:
     assert flight.seq.phase == Phase.DONE, flight.seq.messages
     assert not any(v.released for v in flight.fleet.vehicles)
     steps = [m for m in flight.seq.messages if m.startswith("step ")]
-    assert steps[3:7] == ["step goto", "step arm", "step formation", "step land"]
+    assert steps[3:7] == ["step goto", "step arm-on-ground", "step formation", "step land"]
     assert flight.doubles[3].commands.count(400) == 1
     assert all(d.commands.count(400) == 1 for d in flight.doubles)  # no re-arming needed
     assert np.all(flight.formation_errors() < 0.10)
@@ -217,9 +228,9 @@ def test_warm_up_compiles_every_kernel_of_a_formation_tick() -> None:
     station calls it before opening links, so the first formation tick does not compile (a
     multi-second stall of the event loop, past PX4's offboard-loss timeout)."""
     code = f"""
-from gcs import formation, law, topology
+from gcs.core import formation, law, topology
 from gcs.fleet import Fleet
-from gcs.mission import load_mission
+from gcs.core.mission import load_mission
 from gcs.sequence import Sequence
 m = load_mission({str(MISSIONS / "cube.toml")!r})
 kernels = (formation.formation_step, law.limit_thrust_vectors)
@@ -230,3 +241,104 @@ assert all(k.signatures for k in kernels), [k.signatures for k in kernels]
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
+
+
+# --- Issue 10: what the wire may not do to a flight.
+
+
+def test_nan_hover_thrust_never_reaches_a_setpoint() -> None:
+    """Finding 1: one PARAM_VALUE claiming MPC_THR_HOVER = NaN made every SET_ATTITUDE_TARGET
+    carry NaN thrust. It falls back to PX4's default with one warning; the flight is ok."""
+    flight = Flight(tetrahedron(10.0), Config(command="attitude"))
+    for double in flight.doubles:
+        double.hover_param = math.nan
+    flight.run()
+    thrusts = [m.thrust for m in flight.outgoing if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert thrusts and all(math.isfinite(x) and 0.0 <= x <= 1.0 for x in thrusts)
+    assert all(v.hover_thrust == 0.5 for v in flight.fleet.vehicles)
+    assert flight.seq.verdict() == ("ok", {}), flight.seq.messages
+    assert np.all(flight.formation_errors() < 0.10)
+
+
+def test_a_setpoint_that_fails_the_last_check_is_never_sent() -> None:
+    """Whatever made it (a hover thrust set behind the vehicle's back here), a non-finite
+    setpoint is refused: the vehicle gets a hold instead, is landed, and the outcome says so."""
+    flight = Flight(tetrahedron(10.0), Config(command="attitude"))
+
+    def poison(t: float, f: Flight) -> None:
+        ft = f.ticks[-1].formation_t
+        vehicle = f.fleet.slots[1]
+        if ft is not None and ft > 2.0 and vehicle is not None:
+            vehicle.hover_thrust = math.nan
+
+    flight.run(poison)
+    for msg in flight.outgoing:
+        assert setpoints.refusal(msg) is None, msg
+    outcome, reasons = flight.seq.verdict()
+    assert outcome == "degraded" and "setpoints refused" in reasons[2][0], reasons
+    assert any("setpoint refused (non-finite attitude setpoint)" in m for m in flight.seq.messages)
+    assert 21 in flight.doubles[1].commands and not flight.doubles[1].armed  # landed
+    assert np.all(flight.formation_errors()[[0, 2, 3]] < 0.10)
+
+
+def test_link_lost_during_landing_ends_the_flight_at_once() -> None:
+    """Finding 4: a dead link while landing went unnoticed until the 120 s land timeout."""
+    flight = Flight(tetrahedron(6.0))
+    killed_at: list[float] = []
+
+    def kill(t: float, f: Flight) -> None:
+        if f.seq.phase == Phase.LAND and not killed_at:
+            killed_at.append(t)
+            for double in f.doubles:
+                double.alive = False
+
+    flight.run(kill)
+    assert flight.seq.phase == Phase.FAILED
+    assert flight.seq.failure == "link lost: vehicles 1, 2, 3, 4"
+    assert flight.ticks[-1].now - killed_at[0] < 3.0 + 0.5
+    outcome, reasons = flight.seq.verdict()
+    assert outcome == "failed" and all(reasons[k][0] == "link lost" for k in (1, 2, 3, 4))
+
+
+def test_a_vehicle_is_pinned_to_the_path_of_its_first_heartbeat() -> None:
+    """Finding 2: states for system ids 1-4 from another socket re-routed the replies and drove
+    the vehicles. Now the first autopilot heartbeat pins a vehicle's path."""
+    fleet = Fleet(2, [1, 2], np.zeros((2, 3)))
+    real, rogue, router = (("link", ("127.0.0.1", p)) for p in (14580, 40000, 5760))
+    assert fleet.admit(1, False, real) == fleet_module.BEFORE_HEARTBEAT
+    vehicle = fleet.admit(1, True, real)
+    assert isinstance(vehicle, Vehicle)
+    assert fleet.admit(1, False, rogue) == fleet_module.SPOOFED
+    assert fleet.admit(1, True, rogue) == fleet_module.SPOOFED  # a heartbeat does not re-pin
+    assert fleet.admit(1, False, real) is vehicle
+    assert fleet.dropped[(("127.0.0.1", 40000), fleet_module.SPOOFED)] == 2
+    fleet.second_paths.add(("127.0.0.1", 5760))
+    assert fleet.admit(1, False, router) is vehicle  # a declared second path
+    vehicle.lost = True  # silent past lost_after_s: a heartbeat from elsewhere takes it over
+    assert fleet.admit(1, True, rogue) is vehicle and fleet.paths[1] == rogue
+    assert fleet.repinned and "127.0.0.1:40000" in fleet.repinned[0]
+
+
+def test_drop_counters_stay_bounded_whatever_arrives() -> None:
+    fleet = Fleet(1, [1], np.zeros((1, 3)))
+    for port in range(5000):
+        fleet.admit(7, True, ("link", ("127.0.0.1", port)))
+    assert len(fleet.dropped) <= fleet_module.MAX_DROP_KEYS + 1
+    assert fleet.dropped_by_kind(fleet_module.UNKNOWN_SYSID) == 5000
+
+
+def test_the_transition_table_covers_every_phase() -> None:
+    """Issue 11: the sequence is a table. Every phase has its tick handler, every phase before
+    landing can fail and be aborted, and every phase is reachable from CONNECT."""
+    for phase in Phase:
+        assert callable(getattr(Sequence, f"_tick_{phase.name.lower()}")), phase
+    for phase in set(Phase) - sequence_module.FINAL - {Phase.LAND}:
+        assert (phase, Event.FAIL) in TRANSITIONS and (phase, Event.ABORT) in TRANSITIONS
+    reached, frontier = {Phase.CONNECT}, [Phase.CONNECT]
+    while frontier:
+        here = frontier.pop()
+        for (src, _), dst in TRANSITIONS.items():
+            if src == here and dst not in reached:
+                reached.add(dst)
+                frontier.append(dst)
+    assert reached == set(Phase)

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import frames, px4, setpoints
+from gcs import setpoints
+from gcs.core import frames
+from gcs.mavlink import px4
 from gcs.setpoints import SafetyLimits
 
 G = 9.81
@@ -157,3 +159,95 @@ def test_geofence_pulls_back_and_separation_holds() -> None:
     # Without the hold, only the alarm: the law's command passes.
     safe = setpoints.make_safe(law, p, v, np.ones(3, dtype=bool), G, limits())
     assert safe.too_close[1] and safe.accel[0, 1] == pytest.approx(1.0) and not safe.changed[1]
+
+
+# --- Issue 10: every setpoint bounded, and a last check before it goes out.
+
+
+def test_velocity_setpoints_stay_within_px4s_limits() -> None:
+    """Finding 6: a spoofed velocity of 1e30 gave setpoints above 50 m/s."""
+    v = np.array([[1e30, 3.0, 0.0], [0.0, 4.0, 0.0], [-1e30, 10.0, -9.0]])
+    limited = setpoints.limit_velocity(v)
+    assert np.all(np.linalg.norm(limited[:2], axis=0) <= 12.0 + 1e-9)
+    assert np.all((limited[2] <= 3.0) & (limited[2] >= -1.5))
+    np.testing.assert_allclose(limited[:, 1], [3.0, 4.0, 3.0])
+
+
+@pytest.mark.parametrize("kind", ["attitude", "acceleration", "velocity"])
+def test_the_last_check_refuses_non_finite_and_out_of_range_fields(kind: str) -> None:
+    good = setpoints.encode(
+        kind,  # type: ignore[arg-type]
+        [1],
+        0,
+        np.zeros((3, 1)),
+        np.zeros((3, 1)),
+        np.zeros((3, 1)),
+        np.array([0.5 * 9.81]),
+        0.5,
+        9.81,
+        np.array([0.5]),
+    )[0]
+    assert setpoints.refusal(good) is None
+    bad = setpoints.encode(
+        kind,  # type: ignore[arg-type]
+        [1],
+        0,
+        np.full((3, 1), np.nan),
+        np.zeros((3, 1)),
+        np.full((3, 1), np.nan),
+        np.array([np.nan]),
+        0.5,
+        9.81,
+        np.array([0.5]),
+    )[0]
+    assert setpoints.refusal(bad) is not None
+    assert setpoints.refusal(setpoints.hold(kind, 1, 0, 0.5)) is None  # type: ignore[arg-type]
+
+
+def test_the_last_check_bounds_what_would_be_finite_but_absurd() -> None:
+    fast = setpoints.position_setpoint(1, 0, np.zeros(3), np.array([100.0, 0.0, 0.0]), 0.0)
+    far = setpoints.position_setpoint(1, 0, np.array([1e7, 0.0, 0.0]), np.zeros(3), 0.0)
+    assert setpoints.refusal(fast) == "velocity setpoint out of range"
+    assert setpoints.refusal(far) == "position setpoint out of range"
+
+
+# --- Issue 11: the PX4 parameters the setpoints depend on are the vehicles' own.
+
+
+def test_velocity_setpoints_use_each_vehicles_own_gains_and_limits() -> None:
+    own = setpoints.VehicleParams.of([{"MPC_XY_VEL_MAX": 5.0}, {"MPC_XY_VEL_P_ACC": 3.0}])
+    accel = np.array([[20.0, 3.0], [0.0, 0.0], [0.0, 0.0]])
+    msgs = setpoints.encode(
+        "velocity",
+        [1, 2],
+        0,
+        accel,
+        np.zeros((3, 2)),
+        np.zeros((3, 2)),
+        np.zeros(2),
+        0.5,
+        G,
+        own.hover,
+        own,
+    )
+    speeds = [math.hypot(m.vx, m.vy) for m in msgs]
+    assert speeds[0] == pytest.approx(5.0)  # its MPC_XY_VEL_MAX, not PX4's 12 m/s
+    assert speeds[1] == pytest.approx(1.0)  # 3 m/s^2 over its gain of 3, not 1.8
+
+
+def test_the_guard_never_commands_more_tilt_than_the_vehicles_fly() -> None:
+    guard = setpoints.Guard(limits(), 0.5, G)
+    n = 2
+    accel = np.array([[8.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    out = guard.apply(
+        accel,
+        np.zeros((3, n)),
+        np.zeros((3, n)),
+        np.ones(n, bool),
+        np.zeros(n, bool),
+        None,
+        np.zeros(n),
+        np.radians(20.0),
+    )
+    tilt = np.degrees(np.arccos(np.cos(out.attitude[0]) * np.cos(out.attitude[1])))
+    assert tilt[0] == pytest.approx(20.0, abs=1e-6) and tilt[1] == pytest.approx(0.0)

@@ -14,7 +14,7 @@ import asyncio
 import json
 import socket
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +31,8 @@ from e2e_harness import (
 )
 from pymavlink.dialects.v20 import common as mav
 
-from gcs import px4
-from gcs.codec import load_signing_key
+from gcs.mavlink import px4
+from gcs.mavlink.codec import load_signing_key, read_tlog
 from gcs.station import Station
 
 pytestmark = pytest.mark.slow
@@ -91,25 +91,11 @@ async def _rogue(port: int, station: Station, flight: asyncio.Future[Any]) -> in
     return sent
 
 
-def _tlog_packets(path: Path) -> Iterator[Any]:
-    """The messages of a pymavlink tlog (8-byte timestamp, then one MAVLink 2 packet)."""
-    data = path.read_bytes()
-    parser = mav.MAVLink(None)
-    parser.robust_parsing = True
-    i = 0
-    while i + 8 < len(data):
-        i += 8
-        assert data[i] == 0xFD, f"not a MAVLink 2 packet at byte {i}"
-        size = 12 + data[i + 1] + (13 if data[i + 2] & mav.MAVLINK_IFLAG_SIGNED else 0)
-        yield from parser.parse_buffer(data[i : i + size]) or []
-        i += size
-
-
 def _offboard_until_landed(tlog: Path, sysid: int) -> tuple[int, list[str]]:
     """(vehicle ``sysid``'s heartbeats from its first armed OFFBOARD one until the GCS sent it
     NAV_LAND, the states other than armed OFFBOARD among them)."""
     seen, other, flying = 0, [], False
-    for msg in _tlog_packets(tlog):
+    for _, msg in read_tlog(tlog):
         kind = msg.get_type()
         if kind == "HEARTBEAT" and msg.get_srcSystem() == sysid and msg.get_srcComponent() == 1:
             armed = bool(msg.base_mode & px4.BaseMode.SAFETY_ARMED)
@@ -164,7 +150,7 @@ async def test_signed_flight_shrugs_off_an_unsigned_rogue(
     report = await asyncio.wait_for(flight, flight_budget(mission))
     lines = await _stopped(emu)
 
-    assert report["outcome"] == "ok", (report["failure"], station.console.file.getvalue())
+    assert report["outcome"] == "ok", (report["reasons"], station.console.file.getvalue())
     assert report["landed_disarmed"] and report["released"] == [], report
     finals = [v["final_mean_pos_err_m"] for v in report["vehicles"]]
     assert all(f is not None and f < 0.10 for f in finals), finals
@@ -214,7 +200,7 @@ async def test_gcs_without_the_key_fails_cleanly(
     # clock runs at --time-scale, so the 30 s connect timeout passes in 3 wall seconds.
     scale = emu.speed if gcs_key is None else 10.0
     cmd += ["--clock", "vehicle", "--time-scale", str(scale), "--log", str(tmp_path / "log")]
-    cmd += ["--no-status"]
+    cmd += ["--no-status", "--no-plot", "--json"]
     proc = await asyncio.create_subprocess_exec(
         *cmd, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE, cwd=ROOT
     )

@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import sys
 import termios
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -19,15 +20,17 @@ from typing import Any
 
 import pytest
 import pytest_asyncio
+import serial
 from e2e_harness import MISSIONS, flight_budget, mission_of, station_for, until
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_link import KEY, Inbox, heartbeat, raw_packet
 from udp_ports import free_tcp_port
 
-from gcs.codec import Tlog
-from gcs.link import Link
-from gcs.urls import LinkError, parse_url
+from gcs.mavlink import carriers
+from gcs.mavlink.codec import Tlog
+from gcs.mavlink.link import Link
+from gcs.mavlink.urls import LinkError, parse_url
 
 
 def command_long() -> mavlink.MAVLink_message:
@@ -135,7 +138,7 @@ async def links() -> AsyncIterator[Callable[..., Any]]:
 
 
 def warnings_of(caplog: pytest.LogCaptureFixture) -> list[str]:
-    return [r.getMessage() for r in caplog.records if r.name == "gcs.link"]
+    return [r.getMessage() for r in caplog.records if r.name == "gcs.mavlink.link"]
 
 
 # ---------------------------------------------------------------------------------- tcpout
@@ -151,7 +154,7 @@ async def test_tcpout_both_ways_split_packets_garbage_and_tlog(
     server = await servers(port)
     inbox = Inbox()
     tlog = Tlog(tmp_path / "t.tlog")
-    with caplog.at_level(logging.WARNING, logger="gcs.link"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
         link = await links(f"tcpout://127.0.0.1:{port}", inbox, tlog=tlog)
         await until(lambda: server.peers, 5, "the GCS to connect")
         px4 = server.peers[0]
@@ -235,7 +238,7 @@ async def test_tcpout_reports_a_refusal_and_reconnects_when_the_server_returns(
     port = free_tcp_port()
     url = f"tcpout://127.0.0.1:{port}"
     inbox = Inbox()
-    with caplog.at_level(logging.WARNING, logger="gcs.link"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
         # Nobody listens yet: open() still succeeds, reports once and keeps trying.
         link = await links(url, inbox)
         assert link.default_peer is None and not link.send(heartbeat())
@@ -285,7 +288,7 @@ async def test_tcpin_keeps_one_peer_and_takes_the_next_when_it_goes(
     await until(lambda: bridge.decoder.of_type("COMMAND_LONG"), 5, "the command at the bridge")
 
     # A second connection while the first one talks is refused (closed at once).
-    with caplog.at_level(logging.WARNING, logger="gcs.link"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
         intruder = await connect(port)
         await asyncio.wait_for(intruder.eof.wait(), 5)
     assert any("refused" in w for w in warnings_of(caplog))
@@ -370,9 +373,20 @@ async def pty() -> AsyncIterator[Pty]:
 TERMINAL_BYTES = 0x0D0A1113
 
 
+@pytest.fixture(params=["watched", "polled"])
+def watching(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Both ways a serial port is read: the event loop watching its descriptor (Linux), and
+    polled every SERIAL_POLL_S where the loop cannot watch it (Windows, some macOS drivers)."""
+    if request.param == "polled":
+        monkeypatch.setattr(carriers, "_watch", lambda loop, fd, callback: False)
+    return str(request.param)
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
-async def test_serial_on_a_pty_both_ways_raw_and_split(pty: Pty, links: Callable[..., Any]) -> None:
+async def test_serial_on_a_pty_both_ways_raw_and_split(
+    pty: Pty, links: Callable[..., Any], watching: str
+) -> None:
     inbox = Inbox()
     link = await links(f"serial://{pty.path}:57600", inbox)
     assert link.default_peer == (pty.path, 57600) and link.point_to_point
@@ -408,14 +422,15 @@ async def test_serial_on_a_pty_both_ways_raw_and_split(pty: Pty, links: Callable
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
 async def test_serial_that_cannot_keep_up_drops_new_packets_whole(
-    pty: Pty, links: Callable[..., Any], caplog: pytest.LogCaptureFixture
+    pty: Pty, links: Callable[..., Any], caplog: pytest.LogCaptureFixture, watching: str
 ) -> None:
     """Nobody reads the radio: the port's buffer fills, the GCS's queue (a quarter second at
     the baud rate) fills, then new packets are dropped and counted; what was queued arrives in
     order and intact once the far side reads again."""
     link = await links(f"serial://{pty.path}:9600", Inbox())
+    assert link.carrier.watched == (watching == "watched")
     pty.pause_reading()
-    with caplog.at_level(logging.WARNING, logger="gcs.link"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
         for _ in range(3000):
             link.send(heartbeat())
     assert link.dropped > 0 and link.sent + link.dropped == 3000
@@ -429,7 +444,7 @@ async def test_serial_that_cannot_keep_up_drops_new_packets_whole(
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
 async def test_serial_device_that_goes_away_is_reported_not_fatal(
-    pty: Pty, links: Callable[..., Any], caplog: pytest.LogCaptureFixture
+    pty: Pty, links: Callable[..., Any], caplog: pytest.LogCaptureFixture, watching: str
 ) -> None:
     inbox = Inbox()
     url = f"serial_flowcontrol://{pty.path}"  # no baud: 57600
@@ -437,7 +452,7 @@ async def test_serial_device_that_goes_away_is_reported_not_fatal(
     assert link.endpoint.url == f"serial_flowcontrol://{pty.path}:57600"
     pty.write(raw_packet(heartbeat()))
     await inbox.wait_for(1)
-    with caplog.at_level(logging.WARNING, logger="gcs.link"):
+    with caplog.at_level(logging.WARNING, logger="gcs.mavlink.link"):
         pty.close()  # the radio is unplugged
         await until(lambda: link.default_peer is None, 5, "the link to notice")
     assert not link.send(heartbeat())
@@ -458,6 +473,43 @@ async def test_serial_mistakes_are_link_errors(tmp_path: Path) -> None:
     plain.write_bytes(b"")
     with pytest.raises(LinkError, match="not a serial port"):
         await Link(parse_url(f"serial://{plain}:115200"), Inbox()).open()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_serial_without_a_descriptor_is_polled_through_pyserial(
+    links: Callable[..., Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A port with no file descriptor (Windows' COM ports) is read and written through
+    pyserial's own calls, polled: here pyserial's loop:// port, which hands back what is written
+    to it, stands in for one."""
+    ports: list[Any] = []
+
+    def open_loopback(path: str, baud: int, rtscts: bool) -> Any:
+        ports.append(serial.serial_for_url("loop://", baud, timeout=0))  # writes never block it
+        return ports[-1]
+
+    monkeypatch.setattr(carriers, "_open_serial", open_loopback)
+    inbox = Inbox()
+    link = await links("serial://COM7:115200", inbox)
+    assert link.carrier.fd is None and not link.carrier.watched
+    assert link.send(heartbeat()) and link.send(command_long())
+    await inbox.wait_for(2)  # our own packets, back through the loop
+    assert [m.get_type() for m, _ in inbox.messages] == ["HEARTBEAT", "COMMAND_LONG"]
+    assert inbox.messages[0][1] == ("COM7", 115200) and link.malformed == 0
+    link.close()
+    assert not ports[0].is_open
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_serial_without_pyserial_is_one_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where pyserial cannot be imported (nor termios, which it needs on POSIX), a serial URL is
+    refused in one line; nothing fails at import."""
+    monkeypatch.setitem(sys.modules, "serial", None)  # import serial -> ImportError
+    with pytest.raises(LinkError, match=r"serial ports need pyserial here") as err:
+        parse_url("serial:///dev/ttyUSB0:57600")
+    assert "\n" not in str(err.value)
 
 
 # ---------------------------------------------------------------------------------- flight

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import px4
+from gcs import inputs
+from gcs.mavlink import px4
 from gcs.vehicle import Vehicle
 
 PX4 = mavlink.MAVLink(None, 1, 1)
@@ -172,3 +173,130 @@ def test_silent_commanded_vehicle_is_released_as_lost() -> None:
     v.poll(3.1)
     assert v.released and not v.commanded
     assert any("link lost" in n.text for n in v.drain()[1])
+
+
+# --- Issue 10: nothing from the wire is used unchecked.
+
+
+def param(name: str, value: float) -> mavlink.MAVLink_message:
+    return from_px4(mavlink.MAVLink_param_value_message(name.encode(), value, 9, 1, 0))
+
+
+def test_an_implausible_hover_thrust_falls_back_to_the_default_with_one_warning() -> None:
+    v = Vehicle(1, 0)
+    v.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), 0.0)
+    v.drain()
+    for value in (math.nan, math.inf, 0.0, 1.5):
+        v.handle(param("MPC_THR_HOVER", value), 1.0)
+    _, notices = v.drain()
+    assert v.hover_thrust == 0.5 and v.rejected["hover thrust out of range"] == 4
+    assert [n.level for n in notices] == ["warning"] and "default 0.5" in notices[0].text
+    v.handle(param("MPC_THR_HOVER", 0.42), 2.0)
+    assert v.hover_thrust == pytest.approx(0.42)  # a plausible later answer is taken
+
+
+@pytest.mark.parametrize(
+    ("msg", "kind"),
+    [
+        (mavlink.MAVLink_local_position_ned_message(0, math.nan, 0, 0, 0, 0, 0), "non-finite"),
+        (mavlink.MAVLink_local_position_ned_message(0, 1e9, 0, 0, 0, 0, 0), "out of range"),
+        (mavlink.MAVLink_local_position_ned_message(0, 0, 0, 0, 1e30, 0, 0), "speed"),
+        (mavlink.MAVLink_attitude_message(0, 0.0, 2.0, 0.0, 0, 0, 0), "attitude out of range"),
+        (mavlink.MAVLink_attitude_message(0, math.inf, 0.0, 0.0, 0, 0, 0), "non-finite"),
+    ],
+)
+def test_implausible_states_are_counted_and_never_used(
+    msg: mavlink.MAVLink_message, kind: str
+) -> None:
+    v = Vehicle(1, 0)
+    v.handle(lpn(1.0), 0.0)
+    v.handle(attitude(), 0.0)
+    v.handle(from_px4(msg), 0.02)
+    np.testing.assert_array_equal(v.position_ned, [1.0, 2.0, -3.0])
+    np.testing.assert_allclose(v.attitude_ned, [0.1, 0.2, 0.3], rtol=1e-6)
+    assert v.position_at == 0.0 and v.attitude_at == 0.0
+    assert sum(v.rejected.values()) == 1 and kind in next(iter(v.rejected))
+
+
+def test_a_position_jump_is_refused_unless_it_persists() -> None:
+    """One packet 90 m away 20 ms later is not the vehicle; ten agreeing ones are an estimator
+    reset, taken with a warning."""
+    v = Vehicle(1, 0)
+    v.handle(lpn(0.0), 0.0)
+    v.handle(lpn(90.0), 0.02)
+    v.handle(lpn(0.01), 0.04)
+    assert v.position_ned[0] == pytest.approx(0.01) and v.rejected["implausible jump"] == 1
+    for k in range(10):
+        v.handle(lpn(90.0 + 0.01 * k), 0.06 + 0.02 * k)
+    assert v.position_ned[0] == pytest.approx(90.09)
+    assert any("estimator reset" in n.text for n in v.drain()[1])
+
+
+def test_impossible_origins_are_refused() -> None:
+    """Finding 6: a latitude of 214.7 degrees gave a local origin 5.7e6 m away."""
+    v = Vehicle(1, 0)
+    bad = mavlink.MAVLink_home_position_message(
+        2147000000, 85000000, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+    )
+    v.handle(from_px4(bad), 0.0)
+    v.handle(
+        from_px4(mavlink.MAVLink_gps_global_origin_message(473977420, 1850000000, 488000)), 0.0
+    )
+    assert v.origin is None and v.rejected["geodetic position out of range"] == 2
+    good = mavlink.MAVLink_gps_global_origin_message(473977420, 85455940, 488000)
+    v.handle(from_px4(good), 0.0)
+    assert v.origin is not None and v.origin[0] == pytest.approx(47.397742)
+
+
+def test_statustexts_are_bounded() -> None:
+    v = Vehicle(1, 0)
+    for k in range(1000):
+        v.handle(from_px4(mavlink.MAVLink_statustext_message(6, f"line {k}".encode())), 0.0)
+    assert len(v.statustexts) == 32 and v.statustexts[-1][2] == "line 999"
+
+
+def test_link_loss_is_noticed_whether_commanded_or_not() -> None:
+    """Finding 4: landing clears ``commanded``, and a dead link then went unnoticed."""
+    v = Vehicle(1, 0, lost_after_s=3.0)
+    v.handle(heartbeat(px4.Px4Mode.AUTO_LAND, 0x9D, 4), 0.0)
+    v.drain()
+    v.poll(3.5)
+    assert v.lost and not v.released and v.lost_events == 1
+    assert any("link lost" in n.text for n in v.drain()[1])
+    v.handle(heartbeat(px4.Px4Mode.AUTO_LAND, 0x9D, 4), 4.0)
+    assert not v.lost and any(n.text == "link back" for n in v.drain()[1])
+
+
+def test_positions_beyond_the_missions_fence_are_refused() -> None:
+    """A flight bounds local positions by its geofence plus a margin (the station passes
+    inputs.position_bound of the mission's fence), not only by the global bound."""
+    bound = inputs.position_bound([-200.0, -200.0, -1.0], [200.0, 200.0, 100.0])
+    assert bound == 1200.0
+    v = Vehicle(1, 0, max_position_m=bound)
+    v.handle(from_px4(mavlink.MAVLink_local_position_ned_message(0, 5000, 0, 0, 0, 0, 0)), 0.0)
+    assert v.position_at is None and v.rejected["local position out of range"] == 1
+
+
+def test_acks_for_commands_never_sent_are_not_kept() -> None:
+    """Bounded memory: an ACK for any of 65536 command ids is ignored unless we sent it."""
+    v = Vehicle(1, 0)
+    for command in range(1000):
+        v.handle(ack(command, 0), 0.0)
+    assert v.acks == {}
+
+
+def test_every_px4_parameter_the_station_depends_on_is_read_and_checked() -> None:
+    """Issue 11: MPC_THR_HOVER, the velocity gains and limits, the tilt limit and the thrust
+    margin are asked of each vehicle; an implausible answer falls back to PX4's default."""
+    v = Vehicle(1, 0)
+    v.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), 0.0)
+    v.poll(0.0)
+    asked = [m.param_id for m in v.drain()[0] if m.get_type() == "PARAM_REQUEST_READ"]
+    assert asked == list(px4.READ_PARAMS)
+    v.handle(param("MPC_XY_VEL_MAX", 8.0), 0.5)
+    v.handle(param("MPC_TILTMAX_AIR", 1000.0), 0.5)
+    assert v.param("MPC_XY_VEL_MAX") == 8.0 and v.param("MPC_TILTMAX_AIR") == 45.0
+    assert v.rejected["MPC_TILTMAX_AIR out of range"] == 1
+    v.poll(1.5)
+    again = [m.param_id for m in v.drain()[0] if m.get_type() == "PARAM_REQUEST_READ"]
+    assert "MPC_XY_VEL_MAX" not in again and "MPC_TILTMAX_AIR" not in again

@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.codec import PeerCodec
+from gcs.mavlink.codec import PeerCodec
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 

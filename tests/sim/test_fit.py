@@ -1,4 +1,4 @@
-"""sim.fit: the fits recover known parameters from synthetic data, and the PX4 fixtures
+"""sim.study.fit: the fits recover known parameters from synthetic data, and the PX4 fixtures
 (tests/fixtures/px4/flights, README there) give the documented figures."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim import fit
+from sim.study import fit
 
 FLIGHTS = Path(__file__).resolve().parents[1] / "fixtures" / "px4" / "flights"
 

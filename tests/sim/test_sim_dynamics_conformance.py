@@ -1,17 +1,17 @@
-"""The emulator's dynamics and estimate against PX4 SITL's own flights (sim.conformance).
+"""The emulator's dynamics and estimate against PX4 SITL's own flights (sim.study.conformance).
 
 The same fits on both sides: PX4's figures come from the captured flights
 (tests/fixtures/px4/flights), the emulator's from the emulator flown the same way. The bars are
 issue 9's: the response fit within 10 %, the estimator's error RMS and 1/e time within 25 %. The
 spectrum's Lorentzian corner is not resolved by PX4's 20-40 s records (it falls below their first
-frequency bin, sim.fit), so the 1/e time stands for it (docs/px4-conformance.md, "Estimator").
+frequency bin, sim.study.fit), so the 1/e time stands for it (docs/px4-conformance.md, "Estimator").
 """
 
 from __future__ import annotations
 
 import pytest
 
-from sim import conformance, fit
+from sim.study import conformance, fit
 
 
 def test_open_loop_acceleration_response_matches_px4_within_10_percent() -> None:

@@ -13,36 +13,35 @@ import time
 import numpy as np
 import pytest
 
-from gcs import px4
-from gcs.px4 import AckResult, LandedState, Px4Mode
-from sim.disturbances import ErrorModel
-from sim.fleet import Fleet, FleetOptions
+from gcs.mavlink import px4
+from gcs.mavlink.px4 import AckResult, LandedState, Px4Mode
+from sim.emulator.fleet import EmulatedFleet, FleetOptions
+from sim.model.disturbances import ErrorModel
 
 NAN3 = np.full(3, np.nan)
 ACCEL_ONLY = px4.TYPEMASK_ACCEL_ONLY  # 2111
 
 
-def _fleet(n: int = 1, ideal: bool = True) -> Fleet:
+def _fleet(n: int = 1, ideal: bool = True) -> EmulatedFleet:
     """``ideal``: the exact vehicle of Eq. 4 (``sim serve --ideal``), for the tests of PX4's
     logic; else the default PX4 SIH-like airframe and estimate."""
     positions = np.zeros((n, 3))
     positions[:, 0] = 5.0 * np.arange(n)
     options = FleetOptions().idealised() if ideal else FleetOptions()
-    fleet = Fleet(positions, list(range(1, n + 1)), options, time.time())
+    fleet = EmulatedFleet(positions, list(range(1, n + 1)), options, time.time())
     for face in fleet.faces:  # no streams: these tests read the fleet directly, and run faster
-        for msgid in list(face._interval):
-            face.set_message_interval(0.0, msgid, -1)
+        face.stop_streams()
     return fleet
 
 
-def _run(f: Fleet, seconds: float, each=None) -> None:
+def _run(f: EmulatedFleet, seconds: float, each=None) -> None:
     for _ in range(round(seconds / f.options.control_dt)):
         if each is not None:
             each()
         f.tick()
 
 
-def _ready_offboard(f: Fleet, setpoint) -> None:
+def _ready_offboard(f: EmulatedFleet, setpoint) -> None:
     """Boot, OFFBOARD with a setpoint stream, armed."""
     ap = f.autopilots[0]
     _run(f, px4.BOOT_UNTIL_READY_S + 0.1)
@@ -51,13 +50,13 @@ def _ready_offboard(f: Fleet, setpoint) -> None:
     assert ap.arm(f.t, True)[0] == AckResult.ACCEPTED
 
 
-def _sp(f: Fleet, mask: int, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), frame=1):
+def _sp(f: EmulatedFleet, mask: int, pos=(0, 0, 0), vel=(0, 0, 0), acc=(0, 0, 0), frame=1):
     return f.autopilots[0].position_target(
         f.t, frame, mask, np.array(pos, float), np.array(vel, float), np.array(acc, float), 0.0, 0.0
     )
 
 
-def _climb(f: Fleet, z: float = -3.0) -> None:
+def _climb(f: EmulatedFleet, z: float = -3.0) -> None:
     def hold() -> None:
         _sp(f, 3576, pos=(0, 0, z))
 
@@ -188,7 +187,9 @@ def test_each_vehicle_has_its_own_local_frame_and_home() -> None:
 def test_estimate_and_wind_are_seeded_and_ideal_has_neither() -> None:
     def run(seed: int, ideal: bool, wind: float) -> np.ndarray:
         options = FleetOptions(seed=seed, wind_mps2=wind)
-        f = Fleet(np.zeros((2, 3)), [1, 2], options.idealised() if ideal else options, time.time())
+        f = EmulatedFleet(
+            np.zeros((2, 3)), [1, 2], options.idealised() if ideal else options, time.time()
+        )
         zs = []
         for _ in range(200):
             f.tick()
@@ -207,7 +208,7 @@ def test_real_airframe_drag_and_lag_as_px4() -> None:
     """FACTS.md: after a 1 s +1 m/s^2 pulse PX4 SIH reaches vx 0.59 m/s, then coasts, slowed only
     by drag (0.59 -> 0.07 m/s in 3 s). The airframe alone: a true estimate, so the position hold
     before the pulse leaves the vehicle at rest."""
-    f = Fleet(np.zeros((1, 3)), [1], FleetOptions(errors=ErrorModel.ideal()), time.time())
+    f = EmulatedFleet(np.zeros((1, 3)), [1], FleetOptions(errors=ErrorModel.ideal()), time.time())
     _climb(f)
     v0 = f.x[4, 0]  # ENU north
     _run(f, 1.0, lambda: _sp(f, ACCEL_ONLY, acc=(1.0, 0.0, 0.0)))

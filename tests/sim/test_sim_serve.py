@@ -16,7 +16,7 @@ from emulator_harness import ROOT, Emulator, open_gcs
 from pymavlink.dialects.v20 import common as mav
 from udp_ports import free_udp_ports
 
-from gcs import px4
+from gcs.mavlink import px4
 
 SPEED = 5.0
 
@@ -284,6 +284,98 @@ def test_user_mistakes_give_one_line_not_a_traceback() -> None:
         # argparse's usage lines, then the one error line; ours: just the error line.
         assert code == 2 and "Traceback" not in err, (args, err)
         assert "error: " in err.strip().splitlines()[-1], (args, err)
+
+
+@pytest.mark.timeout(120)
+def test_mistakes_in_the_files_given_are_one_line(tmp_path) -> None:
+    """A fault script or key file the user got wrong, in any way: one line, exit code 2."""
+    base = free_udp_ports(2)
+    files = {
+        "not JSON": "{t: 1",
+        "not a list": '{"t": 1}',
+        "a time that is a list": '[{"t": [1], "sysid": 1, "kill": true}]',
+        "a sysid that is a list": '[{"t": 1, "sysid": [1], "kill": true}]',
+        "a loss that is text": '[{"t": 1, "sysid": 1, "loss_up": "half"}]',
+        "a loss that is NaN": '[{"t": 1, "sysid": 1, "loss_up": NaN}]',
+    }
+    cases = [["--fault-script", str(tmp_path / "missing.json")]]
+    for name, text in files.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(text, encoding="utf-8")
+        cases.append(["--fault-script", str(path)])
+    (tmp_path / "empty.key").write_bytes(b"")
+    cases += [["--signing-key", str(tmp_path / "empty.key")]]
+    cases += [["--signing-key", str(tmp_path / "missing.key")]]
+    for args in cases:
+        code, err = _run_cli(
+            "--vehicles", "1", "--local-port", str(base + 1), "--duration", "1", *args
+        )
+        assert code == 2 and "Traceback" not in err, (args, err)
+        assert err.strip().count("\n") == 0 and err.startswith("sim serve: error: "), (args, err)
+
+
+BUGGY = """
+import sys
+{patch}
+from sim.__main__ import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _run_buggy(patch: str, *args: str, send_to: int | None = None) -> tuple[int, str, str]:
+    """``sim serve`` with ``patch`` applied first (a bug planted); optionally one HEARTBEAT sent
+    to the vehicle's port once it listens."""
+    import subprocess
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", BUGGY.format(patch=patch), "serve", *args],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    if send_to is not None:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("sim serve: ")  # listening
+        packet = mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav.MAVLink(None, 255, 190))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(bytes(packet), ("127.0.0.1", send_to))
+    out, err = proc.communicate(timeout=60)
+    return proc.returncode, out, err
+
+
+@pytest.mark.timeout(120)
+def test_a_bug_before_serving_shows_its_traceback() -> None:
+    """A ValueError of ours is no user mistake: not one tidy line but the traceback."""
+    base = free_udp_ports(2)
+    patch = (
+        "import sim.emulator.serve as serve\n"
+        "def broken(*args, **kwargs):\n"
+        "    raise ValueError('a bug of ours')\n"
+        "serve.fleet_options = broken\n"
+    )
+    code, _out, err = _run_buggy(patch, "--vehicles", "1", "--local-port", str(base + 1))
+    assert code == 1, err
+    assert "Traceback" in err and "ValueError: a bug of ours" in err, err
+
+
+@pytest.mark.timeout(120)
+def test_a_bug_in_a_packet_handler_stops_the_emulator_with_its_traceback() -> None:
+    """A handler that raises is not a malformed packet to count and forget: the emulator stops
+    (its closing line still printed) and the traceback shows where."""
+    base = free_udp_ports(2)
+    patch = (
+        "from sim.emulator.mavface import MavFace\n"
+        "def broken(self, t, msg, link=0):\n"
+        "    raise TypeError('a bug in a handler')\n"
+        "MavFace.handle = broken\n"
+    )
+    args = ("--vehicles", "1", "--local-port", str(base + 1), "--remote-port", str(base))
+    code, out, err = _run_buggy(patch, *args, "--duration", "30", send_to=base + 1)
+    assert code == 1, (out, err)
+    assert "Traceback" in err and "TypeError: a bug in a handler" in err, err
+    assert "in broken" in err  # the traceback reaches the handler itself
+    assert "malformed 0" in out and "sim serve: stopped at" in out, out
 
 
 @pytest.mark.asyncio

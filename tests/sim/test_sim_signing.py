@@ -20,8 +20,8 @@ from emulator_harness import ROOT, Emulator, GroundStation, open_gcs
 from pymavlink.dialects.v20 import common as mav
 from udp_ports import free_udp_ports
 
-from gcs import px4
-from gcs.codec import PeerCodec, load_signing_key, signing_timestamp
+from gcs.mavlink import px4
+from gcs.mavlink.codec import PeerCodec, load_signing_key, signing_timestamp
 
 SPEED = 3.0
 KEY_HEX = "5a" * 16 + "c3" * 16  # the vehicles' key, as 64 hex digits in the key file

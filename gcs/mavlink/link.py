@@ -1,0 +1,190 @@
+"""One connection URL as the station sees it: a :class:`Link` opens, sends a message to a peer,
+hands every decoded message to a callback, counts what it dropped and closes, whatever carries
+the bytes (:mod:`gcs.mavlink.carriers`: UDP, TCP, serial; URLs in :mod:`gcs.mavlink.urls`).
+
+Datagram links keep one :class:`gcs.mavlink.codec.PeerCodec` per remote address (PX4 SITL sends one
+MAVLink 2 packet per datagram, FACTS.md), so every peer's parse state, sequence number and
+signing state stay apart. A stream (TCP connection, serial port) is one peer with one codec whose
+parse buffer carries a packet split across reads over to the next read. Bytes that do not parse
+are counted and dropped with a warning naming the peer (the first of each kind, then a summary
+every few seconds); they are never fatal. Every packet that parsed, both directions, goes to the
+optional tlog tap.
+
+Memory per peer is bounded: a datagram link keeps the codecs of at most :data:`MAX_PEERS`
+remote addresses, the least recently heard forgotten first (a flood from thousands of source
+ports costs nothing lasting; a vehicle heard 50 times a second is never the oldest).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from collections.abc import Callable
+
+from gcs.mavlink.carriers import CARRIERS
+from gcs.mavlink.codec import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    Addr,
+    Message,
+    PeerCodec,
+    RejectionLog,
+    Tlog,
+    carries_signature,
+    rejection_kind,
+    signing_rejection,
+)
+from gcs.mavlink.urls import Endpoint
+
+log = logging.getLogger(__name__)
+
+OnMessage = Callable[["Link", Message, Addr], None]
+
+MAX_PEERS = 256
+
+
+class Link:
+    """One connection URL as the station sees it: its :class:`Endpoint`, the carrier moving the
+    bytes (UDP socket, TCP connection or server, serial port), the peers' codecs, the callback
+    that receives every decoded message, and the counters the report shows."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        on_message: OnMessage,
+        *,
+        signing_key: bytes | None = None,
+        tlog: Tlog | None = None,
+        system_id: int = GCS_SYSTEM_ID,
+        component_id: int = GCS_COMPONENT_ID,
+    ) -> None:
+        self.endpoint = endpoint
+        self.on_message = on_message
+        self.signing_key = signing_key
+        self.tlog = tlog
+        self.system_id = system_id
+        self.component_id = component_id
+        self.carrier = CARRIERS[endpoint.scheme](self)
+        self.peers: OrderedDict[Addr, PeerCodec] = OrderedDict()
+        # A stream has one peer whatever address it comes from (each tcpin connection has a new
+        # one): one codec keeps sequence numbers and signing replay state across reconnections.
+        self._stream_codec = self._new_codec() if self.carrier.stream else None
+        self.malformed = 0  # rejected chunks: garbage runs, bad CRCs or signatures, truncations
+        self.rejections = RejectionLog()  # which signing rejections get a log line
+        self._signing_hinted: set[Addr] = set()  # peers told they sign while we have no key
+        self.received = 0
+        self.sent = 0
+        self.dropped = 0  # outgoing packets a stream could not take (see TCP_QUEUE_BYTES)
+
+    async def open(self) -> Link:
+        """Bind, connect or open the carrier; :class:`LinkError` if what the URL names cannot be
+        used (busy port, unknown host, missing device). A TCP client that is refused keeps
+        trying in the background."""
+        await self.carrier.open()
+        return self
+
+    @property
+    def point_to_point(self) -> bool:
+        """One fixed peer (udpout, TCP, serial): the GCS heartbeat goes there unasked."""
+        return self.carrier.point_to_point
+
+    @property
+    def default_peer(self) -> Addr | None:
+        """The fixed remote of a udpout link, a stream's current peer; else the only peer heard
+        so far, if just one."""
+        return self.carrier.target(None)
+
+    def _new_codec(self) -> PeerCodec:
+        return PeerCodec(
+            self.system_id, self.component_id, self.signing_key, stream=self.carrier.stream
+        )
+
+    def _codec(self, addr: Addr) -> PeerCodec:
+        if self._stream_codec is not None:
+            return self._stream_codec
+        codec = self.peers.get(addr)
+        if codec is None:
+            codec = self.peers[addr] = self._new_codec()
+            if len(self.peers) > MAX_PEERS:
+                forgotten, _ = self.peers.popitem(last=False)
+                self.rejections.forget(forgotten)
+                self._signing_hinted.discard(forgotten)
+        else:
+            self.peers.move_to_end(addr)
+        return codec
+
+    def received_bytes(self, data: bytes, addr: Addr) -> None:
+        """What the carrier read from ``addr``: decode, count, hand every message on."""
+        messages, errors = self._codec(addr).decode(data)
+        if errors:
+            self.malformed += len(errors)
+            self._log_errors(errors, addr, len(data))
+        if (
+            self.signing_key is None
+            and addr not in self._signing_hinted
+            and any(carries_signature(m) for m in messages)
+        ):
+            self._signing_hinted.add(addr)
+            log.warning(
+                "%s: %s:%d signs its packets (MAVLink 2 signing); if commands go unanswered, "
+                "pass --signing-key",
+                self.endpoint.url,
+                *addr,
+            )
+        for msg in messages:
+            if self.tlog is not None:
+                self.tlog.write(bytes(msg.get_msgbuf()))
+            self.received += 1
+            self.on_message(self, msg, addr)
+
+    def _log_errors(self, errors: list[str], addr: Addr, size: int) -> None:
+        """Every rejected chunk is counted; the log gets the first of each kind from each peer at
+        once and the rest as one summary per peer every period, through :attr:`rejections`
+        (a wrong key, or a serial port at the wrong baud rate, rejects everything)."""
+        kinds = [rejection_kind(e) for e in errors]
+        new, summary = self.rejections.note(addr, kinds)
+        url, period = self.endpoint.url, self.rejections.period_s
+        for kind in new:
+            full = next(e for e, k in zip(errors, kinds, strict=True) if k == kind)
+            if signing_rejection(full) is not None:
+                what, rest = "rejected by signing", "further rejections from it are"
+            else:
+                what, rest = "dropped malformed data", "more of the same from it are"
+            log.warning(
+                "%s: %s from %s:%d (%d bytes read): %s; %s summarised every %g s",
+                url,
+                what,
+                *addr,
+                size,
+                full,
+                rest,
+                period,
+            )
+        if summary is not None:
+            log.warning("%s: %s:%d: %s", url, *addr, summary)
+
+    def new_connection(self, peer: Addr) -> None:
+        """A stream's carrier (re)connected to ``peer``: a packet cut by the last connection is
+        gone; :attr:`peers` names the one peer there is now."""
+        if self._stream_codec is not None:
+            self._stream_codec.reset()
+            self.peers = OrderedDict({peer: self._stream_codec})
+
+    def send(self, msg: Message, addr: Addr | None = None) -> bool:
+        """Encode and send ``msg`` to ``addr`` (default :attr:`default_peer`; a stream has one
+        peer and ignores it); False if there is nowhere to send or the stream is full."""
+        target = self.carrier.target(addr)
+        if target is None:
+            return False
+        packet = self._codec(target).encode(msg)
+        if not self.carrier.send(packet, target):
+            return False
+        if self.tlog is not None:
+            self.tlog.write(packet)
+        self.sent += 1
+        return True
+
+    def close(self) -> None:
+        self.carrier.close()
+        for addr, summary in self.rejections.flush():
+            log.warning("%s: %s:%d: %s", self.endpoint.url, *addr, summary)
