@@ -5,26 +5,43 @@ vehicle and truth sockets (:mod:`sim.emulator.links`) are all a :class:`Datagram
 they do with a datagram is theirs, opening, sending, ICMP errors and closing are here. An ICMP
 "port unreachable" (nobody listening yet, a vehicle restarting) is counted and never fatal: PX4
 keeps sending too.
+
+Reading is batched: one wake-up of the event loop drains every datagram the socket holds
+(up to :data:`BATCH`), where asyncio's datagram transport takes one per loop iteration. A
+swarm's states arrive in bursts, 500 datagrams per 20 ms period at 254 vehicles; a loop
+iteration per datagram was a fifth of the station's CPU. The reader awaits the first datagram
+of a burst with ``loop.sock_recvfrom``, which every asyncio loop has (the Windows proactor too),
+then reads the rest without waiting.
 """
 
 from __future__ import annotations
 
 import asyncio
+import socket
 from collections.abc import Callable
-from typing import cast
 
 Addr = tuple[str, int]
 OnDatagram = Callable[[bytes, Addr], None]
+# Datagrams taken in one wake-up before the reader lets other tasks run (the control tick).
+BATCH = 512
+MAX_DATAGRAM = 65535
+# Receive buffer asked of the kernel (it caps the request at net.core.rmem_max): Linux's default
+# (208 KiB) holds about 256 small datagrams, half of one 20 ms burst from 254 vehicles.
+RECEIVE_BUFFER = 4 << 20
 
 
-class DatagramSocket(asyncio.DatagramProtocol):
+class DatagramSocket:
     """One UDP socket: ``on_datagram(data, (host, port))`` for every datagram it receives."""
 
-    def __init__(self, on_datagram: OnDatagram | None = None) -> None:
+    def __init__(
+        self, sock: socket.socket, on_datagram: OnDatagram | None, connected: bool
+    ) -> None:
+        self.sock: socket.socket | None = sock
         self.on_datagram = on_datagram
-        self.transport: asyncio.DatagramTransport | None = None
+        self.connected = connected
         self.errors = 0  # ICMP errors reported (nobody listening at a destination)
-        self.connected = False
+        self.wakeups = 0  # reads that found datagrams: datagrams / wakeups is the batch size
+        self._reader: asyncio.Task[None] | None = None
 
     @classmethod
     async def open(
@@ -35,41 +52,95 @@ class DatagramSocket(asyncio.DatagramProtocol):
         remote: Addr | None = None,
     ) -> DatagramSocket:
         """Bind to ``local`` and/or connect to ``remote``; OSError (a busy port, an unknown
-        host) as asyncio raises it."""
-        sock = cls(on_datagram)
+        host) as the socket calls raise it."""
         loop = asyncio.get_running_loop()
-        await loop.create_datagram_endpoint(lambda: sock, local_addr=local, remote_addr=remote)
-        sock.connected = remote is not None
-        return sock
+        host, port = remote or local or ("127.0.0.1", 0)
+        infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        if not infos:
+            raise OSError(f"no address for {host}")
+        family = infos[0][0]
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+            if local is not None:
+                sock.bind(local)
+            if remote is not None:
+                sock.connect(infos[0][4])  # a UDP connect only sets the peer: no waiting
+        except OSError:
+            sock.close()
+            raise
+        self = cls(sock, on_datagram, connected=remote is not None)
+        self._reader = loop.create_task(self._read(sock), name=f"udp {sock.getsockname()}")
+        return self
 
     @property
     def port(self) -> int:
         """The bound local port (useful after binding port 0)."""
-        assert self.transport is not None, "port of a socket not open"
-        return int(self.transport.get_extra_info("sockname")[1])
+        assert self.sock is not None, "port of a socket not open"
+        return int(self.sock.getsockname()[1])
 
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        # asyncio hands a datagram protocol its DatagramTransport (typed as the base's).
-        self.transport = cast(asyncio.DatagramTransport, transport)
+    async def _read(self, sock: socket.socket) -> None:
+        loop = asyncio.get_running_loop()
+        while self.sock is not None:
+            try:
+                data, addr = await loop.sock_recvfrom(sock, MAX_DATAGRAM)
+            except (ConnectionRefusedError, ConnectionResetError):
+                self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
+                continue
+            self.wakeups += 1
+            self._deliver(data, addr)
+            for _ in range(BATCH - 1):
+                if self.sock is None:
+                    return  # closed by a handler
+                try:
+                    data, addr = sock.recvfrom(MAX_DATAGRAM)
+                except BlockingIOError:
+                    break
+                except (ConnectionRefusedError, ConnectionResetError):
+                    self.errors += 1
+                    continue
+                self._deliver(data, addr)
+            else:
+                await asyncio.sleep(0)  # a full batch: let the control tick run first
 
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        if self.on_datagram is not None:
+    def _deliver(self, data: bytes, addr: tuple[str, int] | tuple[str, int, int, int]) -> None:
+        if self.on_datagram is None:
+            return
+        try:
             self.on_datagram(data, (addr[0], addr[1]))
-
-    def error_received(self, exc: Exception) -> None:
-        self.errors += 1
+        except Exception as exc:  # a bug in a handler: shown with its traceback, reading goes on
+            asyncio.get_running_loop().call_exception_handler(
+                {"message": "exception in a datagram handler", "exception": exc}
+            )
 
     def send(self, data: bytes, addr: Addr | None = None) -> bool:
-        """Send one datagram to ``addr`` (a connected socket: to its remote); False if closed."""
-        if self.transport is None:
+        """Send one datagram to ``addr`` (a connected socket: to its remote); False if closed
+        or the kernel's buffer is full (UDP: the datagram is lost, as on the wire)."""
+        if self.sock is None:
             return False
-        if self.connected:
-            self.transport.sendto(data)
-        else:
-            self.transport.sendto(data, addr)
+        try:
+            if self.connected:
+                self.sock.send(data)
+            elif addr is not None:
+                self.sock.sendto(data, addr)
+            else:
+                return False
+        except BlockingIOError:
+            return False
+        except OSError:
+            self.errors += 1  # mostly the ICMP error of an earlier datagram, told on this one
         return True
 
     def close(self) -> None:
-        if self.transport is not None:
-            self.transport.close()
-            self.transport = None
+        sock, self.sock = self.sock, None
+        reader, self._reader = self._reader, None
+        if sock is None:
+            return
+        if reader is None or reader.done():
+            sock.close()
+        else:
+            # Closed once the reader has let go of it: the loop forgets its file descriptor
+            # first, so a socket opened next under the same number is not unwatched by mistake.
+            reader.cancel()
+            reader.add_done_callback(lambda _: sock.close())
