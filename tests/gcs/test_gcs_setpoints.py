@@ -161,6 +161,20 @@ def test_geofence_pulls_back_and_separation_holds() -> None:
     assert safe.too_close[1] and safe.accel[0, 1] == pytest.approx(1.0) and not safe.changed[1]
 
 
+@pytest.mark.parametrize("n", [1, 2, 9, 254])
+def test_separation_agrees_with_every_pairwise_distance(n: int) -> None:
+    rng = np.random.default_rng(n)
+    p = rng.uniform(-8.0, 8.0, (3, n))
+    active = rng.random(n) > 0.2
+    close, dmin = setpoints.separation(p, active, 1.5)
+    d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=0)
+    d[~np.outer(active, active) | np.eye(n, dtype=bool)] = np.inf
+    assert close.tolist() == np.any(d < 1.5, axis=1).tolist()
+    assert dmin == pytest.approx(d.min() if n > 1 else np.inf, rel=1e-12)
+    if n == 254:
+        assert 0 < close.sum() < n  # the case exercises both answers
+
+
 # --- Issue 10: every setpoint bounded, and a last check before it goes out.
 
 
