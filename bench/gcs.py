@@ -1,23 +1,59 @@
-"""Cost of the ground station's control loop: ``python bench/gcs.py [--sizes 8 64 254]``.
+"""The ground station's 50 Hz loop, PX4's default and minimal stream sets, beside MAVSDK's.
+
+``python -m bench gcs [--sizes 8 64 254] [--streams px4 minimal] [--seconds 5] [--json FILE]
+[--no-mavsdk]`` (or ``python bench/gcs.py ...``).
 
 MAVLink system ids are 1..255 and 255 is this GCS, so 254 vehicles stand in for "256".
 
-For N vehicles on a ring graph (every vehicle in range), all commanded in the formation phase:
+For N vehicles on a ring graph (every vehicle in range), all commanded in the formation phase,
+and each of two **stream sets** the vehicles send (``--streams``):
 
-1. **tick cost** (sans-I/O, no sockets): decoding one LOCAL_POSITION_NED + ATTITUDE datagram per
-   vehicle, then one control tick (fleet state, formation law, safety layer, one
+* ``minimal``: LOCAL_POSITION_NED and ATTITUDE at 50 Hz, HEARTBEAT at 1 Hz (what the GCS asks
+  for on a slow link, gcs.vehicle ``streams="minimal"``, less the 1 Hz health);
+* ``px4``: PX4's default streams on its onboard/offboard link, every stream of
+  ``gcs.mavlink.px4.DEFAULT_STREAM_RATES_HZ`` at its rate (~370 messages/s a vehicle) with
+  LOCAL_POSITION_NED and ATTITUDE at the 50 Hz the GCS requests: what arrives before PX4 has
+  honoured the GCS's SET_MESSAGE_INTERVALs, or from a PX4 that ignores them. Each message is
+  packed once per vehicle by pymavlink from plausible fields (PX4 SITL's sensor words, its home,
+  identity quaternions, the rest zero). CURRENT_MODE is skipped: pymavlink 2.4.50's common
+  dialect has no definition for it.
+
+The emulated vehicles send the same bytes every time (timestamps and sequence numbers do not
+change): the GCS reads neither (gcs.vehicle ignores time_boot_ms; gcs.inputs takes a position
+equal to the last one), so the emitter spends its CPU on ``send`` alone. It cuts the 20 ms
+period into :data:`SLOTS` slots and sends each vehicle's packets in slot ``sysid % SLOTS``
+(vehicles are not phase-locked; one burst of everything would overflow the GCS's socket
+buffer), and reports its achieved rate: messages sent / messages due; a row whose emitter fell
+more than 10 % behind gets a warning line.
+
+Measured per (N, stream set):
+
+1. **tick cost** (sans-I/O, no sockets): ``decode_us``, a full 20 ms period's datagrams of the
+   stream set through the link's decoder (gcs.mavlink.link.Link.received_bytes: pymavlink
+   parse, then Vehicle.handle), the median over one 2 s schedule cycle (every stream's phase
+   once); ``tick_us``, one control tick (fleet state, formation law, safety layer, one
    SET_POSITION_TARGET_LOCAL_NED per vehicle encoded to MAVLink 2 bytes);
 2. **end-to-end latency** over real UDP on 127.0.0.1: an emitter process sends every vehicle's
-   LOCAL_POSITION_NED and ATTITUDE at 50 Hz through one socket (vehicles told apart by system id,
-   as behind a MAVLink router); the GCS runs its 50 Hz schedule on absolute deadlines; latency is
-   from a state's arrival to the send of the setpoint computed from it (p50 / p99: the wait for
-   the next tick, up to one period since emitter and schedule are not phase-locked, plus the
-   tick), and the GCS process's CPU time per vehicle;
+   streams through one socket (vehicles told apart by system id, as behind a MAVLink router);
+   the GCS runs its 50 Hz schedule on absolute deadlines, measured from a second after every
+   vehicle was first heard (the emitter's imports take a second or two; the warm-up second
+   takes the connection's commands and first states); latency is from a LOCAL_POSITION_NED's
+   arrival to the send of the setpoint computed from it (p50 / p99: the wait for the next tick,
+   up to one period since emitter and schedule are not phase-locked, plus the tick), and the GCS
+   process's CPU (``cpu_pct``, % of one core) and the share of the emitted messages it decoded
+   (``gcs_rx_ratio``; below 1 the kernel dropped datagrams the GCS did not read in time), and
+   ``ticks_missed_pct``, ticks begun a whole period after their deadline;
 3. **the same loop the MAVSDK way** (MAVSDK 4.1 in-process: one System per vehicle, telemetry
    callbacks, Offboard.set_acceleration_ned per vehicle, the same formation law), in its own
-   process against the same emitter: CPU (all its threads) and latency, and the CPU ratio.
+   process against its own emitter of the same stream set, measured after MAVSDK discovered
+   every vehicle and a warm-up second: its CPU (all its threads,
+   ``mavsdk_cpu_pct``) and latency, and ``ratio`` = mavsdk_cpu_pct / cpu_pct.
 
-Numbers vary with the load on the machine; quote them with the core count.
+``--json FILE`` writes the rows as a list of objects (``n``, ``streams``, ``decode_us``,
+``tick_us``, ``lat_p50_ms``, ``lat_p99_ms``, ``cpu_pct``, ``mavsdk_cpu_pct``, ``ratio``,
+``cores``, ``emitter_rate_ratio`` and more; MAVSDK fields are null with ``--no-mavsdk`` or when
+MAVSDK did not discover every vehicle). Numbers vary with the load on the machine; quote them
+with the core count and the load average the JSON records.
 """
 
 from __future__ import annotations
@@ -25,7 +61,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -42,12 +80,29 @@ sys.path.insert(0, str(ROOT))
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.fleet import Fleet  # noqa: E402
-from gcs.mavlink.codec import PeerCodec  # noqa: E402
+from gcs.mavlink import px4  # noqa: E402
+from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
 
 RATE_HZ = 50.0
+STREAM_SETS = ("px4", "minimal")
+SLOTS = 10  # the emitter's 20 ms period in 2 ms slots; a vehicle sends in slot sysid % SLOTS
+CYCLE_TICKS = 100  # 2 s: every stream of both sets (0.5 Hz the slowest) comes round once
+EMITTER_ADDR = ("127.0.0.1", 14580)  # where the tick-cost decoder pretends the datagrams come from
+WARM_UP_S = 1.0  # ticks before the latency run measures
+BEHIND = 0.9  # emitter_rate_ratio below this: a warning row
+
+
+def stream_rates(streams: str) -> dict[str, float]:
+    """Message name -> Hz a vehicle sends in stream set ``streams``."""
+    if streams == "minimal":
+        return {"HEARTBEAT": 1.0} | px4.CONTROL_STREAM_RATES_HZ
+    # PX4's defaults, the state at the rate the GCS asks for; CURRENT_MODE is not in pymavlink's
+    # common dialect (2.4.50) and is left out.
+    rates = px4.DEFAULT_STREAM_RATES_HZ | px4.CONTROL_STREAM_RATES_HZ
+    return {name: hz for name, hz in rates.items() if hasattr(mavlink, f"MAVLINK_MSG_ID_{name}")}
 
 
 def ring_mission(n: int) -> Mission:
@@ -69,75 +124,245 @@ def flying_sequence(mission: Mission) -> Sequence:
     """A sequence already in the formation phase with every vehicle commanded."""
     fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
     fleet.place(use_geodetic=False)
-    seq = Sequence.for_mission(mission.with_duration(86400.0), fleet)  # the longest allowed
+    seq = Sequence.for_mission(mission.with_duration(80.0), fleet)  # the study caps 254 at 88 s
     seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
     for vehicle in fleet.vehicles:
         vehicle.commanded = True
     return seq
 
 
-def heartbeat_packets(mission: Mission) -> list[bytes]:
-    """One PX4-like HEARTBEAT per vehicle (MAVSDK discovers autopilots by them)."""
-    out = []
-    for sysid in mission.sysids():
-        mav = mavlink.MAVLink(None, sysid, 1)
-        hb = mavlink.MAVLink_heartbeat_message(2, 12, 0x91, 6 << 16, 4, 3)
-        out.append(bytes(hb.pack(mav)))
-    return out
+def plausible_fields(name: str, altitude_m: float) -> dict[str, Any]:
+    """Fields of message ``name`` a PX4 quadrotor hovering at ``altitude_m`` over PX4 SITL's
+    home would send, where zero is not plausible (the other fields are zero)."""
+    lat, lon, alt = px4.DEFAULT_HOME
+    lat_e7, lon_e7, alt_mm = int(lat * 1e7), int(lon * 1e7), int((alt + altitude_m) * 1e3)
+    unit_q = [1.0, 0.0, 0.0, 0.0]
+    return {
+        "HEARTBEAT": {
+            "type": px4.MAV_TYPE_QUADROTOR,
+            "autopilot": px4.MAV_AUTOPILOT_PX4,
+            "base_mode": 0x91,  # armed, stabilise, custom mode
+            "custom_mode": int(px4.Px4Mode.OFFBOARD),
+            "system_status": int(px4.SystemStatus.ACTIVE),
+            "mavlink_version": 3,
+        },
+        "LOCAL_POSITION_NED": {"z": -altitude_m},
+        "ATTITUDE_QUATERNION": {"q1": 1.0},
+        "GLOBAL_POSITION_INT": {
+            "lat": lat_e7,
+            "lon": lon_e7,
+            "alt": alt_mm,
+            "relative_alt": int(altitude_m * 1e3),
+            "hdg": 0,
+        },
+        "HIGHRES_IMU": {"zacc": -px4.ONE_G, "abs_pressure": 955.0, "temperature": 25.0},
+        "ODOMETRY": {"frame_id": 1, "child_frame_id": 8, "z": -altitude_m, "q": unit_q},
+        "ALTITUDE": {"altitude_amsl": alt + altitude_m, "altitude_relative": altitude_m},
+        "ATTITUDE_TARGET": {"q": unit_q, "thrust": 0.5},
+        "POSITION_TARGET_LOCAL_NED": {
+            "coordinate_frame": px4.MAV_FRAME_LOCAL_NED,
+            "z": -altitude_m,
+        },
+        "SERVO_OUTPUT_RAW": {f"servo{k}_raw": 1500 for k in range(1, 5)},
+        "VFR_HUD": {"alt": alt + altitude_m, "throttle": 50},
+        "GPS_RAW_INT": {
+            "fix_type": 3,
+            "lat": lat_e7,
+            "lon": lon_e7,
+            "alt": alt_mm,
+            "eph": 100,
+            "epv": 150,
+            "vel": 0,
+            "cog": 65535,
+            "satellites_visible": 12,
+        },
+        "SYS_STATUS": {
+            "onboard_control_sensors_present": px4.SYS_STATUS_SENSORS_PRESENT,
+            "onboard_control_sensors_enabled": px4.SYS_STATUS_SENSORS_ENABLED,
+            "onboard_control_sensors_health": px4.SYS_STATUS_SENSORS_HEALTH
+            | px4.SYS_STATUS_PREARM_CHECK,
+            "voltage_battery": 16000,
+            "current_battery": -1,
+            "battery_remaining": 80,
+        },
+        "EXTENDED_SYS_STATE": {"landed_state": int(px4.LandedState.IN_AIR)},
+        "SCALED_PRESSURE": {"press_abs": 955.0, "temperature": 2500},
+        "SYSTEM_TIME": {"time_unix_usec": 1_800_000_000_000_000},
+        "BATTERY_STATUS": {
+            "voltages": [16000] + [65535] * 9,
+            "current_battery": -1,
+            "battery_remaining": 80,
+            "temperature": 32767,
+        },
+        "HOME_POSITION": {"latitude": lat_e7, "longitude": lon_e7, "altitude": alt_mm, "q": unit_q},
+    }.get(name, {})
 
 
-def state_packets(mission: Mission, t_ms: int) -> list[bytes]:
-    """One LOCAL_POSITION_NED and one ATTITUDE datagram per vehicle (MAVLink 2 bytes)."""
+def plausible_message(name: str, altitude_m: float) -> mavlink.MAVLink_message:
+    """One message of type ``name``: :func:`plausible_fields`, every other field zero (or empty)."""
+    cls = mavlink.mavlink_map[getattr(mavlink, f"MAVLINK_MSG_ID_{name}")]
+    given = plausible_fields(name, altitude_m)
+    assert set(given) <= set(cls.fieldnames), f"{name}: no field {set(given) - set(cls.fieldnames)}"
+    args = []
+    for fname, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        length = cls.array_lengths[cls.ordered_fieldnames.index(fname)]
+        if fname in given:
+            args.append(given[fname])
+        elif ftype == "char":
+            args.append(b"")
+        elif length:
+            args.append([0] * length)
+        else:
+            args.append(0)
+    return cls(*args)
+
+
+def vehicle_packets(mission: Mission, streams: str) -> list[dict[str, bytes]]:
+    """Per vehicle: message name -> its MAVLink 2 packet from that system id (component 1)."""
     out = []
     for sysid, p in zip(mission.sysids(), mission.initial_positions, strict=True):
-        mav = mavlink.MAVLink(None, sysid, 1)
-        lpn = mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, -p[2], 0.0, 0.0, 0.0)
-        att = mavlink.MAVLink_attitude_message(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        out += [bytes(lpn.pack(mav)), bytes(att.pack(mav))]
+        mav = mavlink.MAVLink(None, sysid, px4.MAV_COMP_ID_AUTOPILOT1)
+        out.append(
+            {
+                name: bytes(plausible_message(name, float(p[2])).pack(mav))
+                for name in stream_rates(streams)
+            }
+        )
     return out
 
 
-def tick_cost(n: int, ticks: int) -> dict[str, float]:
-    """Median microseconds per tick: decoding the states, and the control tick itself."""
+def schedule(mission: Mission, streams: str) -> list[list[bytes]]:
+    """The datagrams of each emitter slot over one cycle (:data:`CYCLE_TICKS` x :data:`SLOTS`
+    slots): a stream at r Hz goes out on the ticks where floor(k r / 50) steps up."""
+    rates = stream_rates(streams)
+    slots: list[list[bytes]] = [[] for _ in range(CYCLE_TICKS * SLOTS)]
+    for sysid, packets in zip(mission.sysids(), vehicle_packets(mission, streams), strict=True):
+        for k in range(CYCLE_TICKS):
+            slot = slots[k * SLOTS + sysid % SLOTS]
+            for name, hz in rates.items():
+                slot += [packets[name]] * (
+                    math.floor(k * hz / RATE_HZ) - math.floor((k - 1) * hz / RATE_HZ)
+                )
+    return slots
+
+
+def tick_datagrams(mission: Mission, streams: str) -> list[list[bytes]]:
+    """Every datagram arriving in each 20 ms period of one cycle."""
+    slots = schedule(mission, streams)
+    return [
+        [d for slot in slots[k * SLOTS : (k + 1) * SLOTS] for d in slot] for k in range(CYCLE_TICKS)
+    ]
+
+
+def messages_per_s(n: int, streams: str) -> float:
+    return n * sum(stream_rates(streams).values())
+
+
+def tick_cost(n: int, streams: str) -> dict[str, float]:
+    """Median microseconds per tick over one cycle: decoding one period's datagrams through the
+    link's decoder, and the control tick itself."""
     mission = ring_mission(n)
     seq = flying_sequence(mission)
-    codec, out_codec = PeerCodec(255, 190), PeerCodec(255, 190)
-    packets = state_packets(mission, 0)
+    now = 0.0
+
+    def on_message(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        vehicle = seq.fleet.by_sysid.get(msg.get_srcSystem())
+        if vehicle is not None:
+            vehicle.handle(msg, now)
+
+    link = Link(parse_url("udpin://127.0.0.1:14550"), on_message)  # never opened: no socket
+    codec = PeerCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    ticks = tick_datagrams(mission, streams)
     decode_us, tick_us = [], []
-    for k in range(ticks + 5):
+    for k in range(CYCLE_TICKS + 5):
         now = k / RATE_HZ
         t0 = time.perf_counter()
-        for data in packets:
-            for msg in codec.decode(data)[0]:
-                seq.fleet.by_sysid[msg.get_srcSystem()].handle(msg, now)
+        for data in ticks[k % CYCLE_TICKS]:
+            link.received_bytes(data, EMITTER_ADDR)
         t1 = time.perf_counter()
         seq.tick(now)
         for vehicle in seq.fleet.vehicles:
             for msg in vehicle.drain()[0]:
-                out_codec.encode(msg)
+                codec.encode(msg)
         t2 = time.perf_counter()
         if k >= 5:  # after the first ticks (numba compilation, caches)
             decode_us.append((t1 - t0) * 1e6)
             tick_us.append((t2 - t1) * 1e6)
-    return {"decode_us": float(np.median(decode_us)), "tick_us": float(np.median(tick_us))}
+    return {
+        "decode_us": float(np.median(decode_us)),
+        "tick_us": float(np.median(tick_us)),
+        "msgs_per_tick": sum(len(t) for t in ticks) / CYCLE_TICKS,
+    }
 
 
-def emit(n: int, port: int, seconds: float) -> None:
-    """The emitter process: every vehicle's state at 50 Hz to 127.0.0.1:port, one socket."""
-    mission = ring_mission(n)
+def emit(n: int, port: int, seconds: float, streams: str) -> None:
+    """The emitter process: every vehicle's streams to 127.0.0.1:port through one socket, until
+    ``seconds`` pass or SIGTERM; then one JSON line on stdout: its achieved rate and CPU."""
+    slots = schedule(ring_mission(n), streams)
+    stop = False
+
+    def on_term(signum: int, frame: Any) -> None:
+        nonlocal stop
+        stop = True
+
+    signal.signal(signal.SIGTERM, on_term)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    t0 = time.monotonic()
-    k = 0
-    while (now := time.monotonic() - t0) < seconds:
-        beat = heartbeat_packets(mission) if k % int(RATE_HZ) == 0 else []
-        for data in beat + state_packets(mission, int(now * 1000)):
-            s.sendto(data, ("127.0.0.1", port))
+    s.connect(("127.0.0.1", port))
+    send = s.send
+    parent = os.getppid()
+    period = 1.0 / (RATE_HZ * SLOTS)
+    sent = failed = k = 0
+    t0, cpu0 = time.monotonic(), time.process_time()
+    while not stop and time.monotonic() - t0 < seconds:
+        for data in slots[k % len(slots)]:
+            try:
+                send(data)
+                sent += 1
+            except OSError:  # nobody listening yet (ICMP port unreachable), buffer full
+                failed += 1
         k += 1
-        time.sleep(max(0.0, t0 + k / RATE_HZ - time.monotonic()))
+        if k % len(slots) == 0 and os.getppid() != parent:
+            break  # the run that started it died (a timed-out MAVSDK loop): stop too
+        delay = t0 + k * period - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    elapsed = time.monotonic() - t0
+    due = messages_per_s(n, streams) * elapsed
+    stats = {
+        "emitter_rate_ratio": (sent + failed) / due,
+        "emitter_msgs_per_s": (sent + failed) / elapsed,
+        "emitter_failed": failed,
+        "emitter_cpu_pct": 100.0 * (time.process_time() - cpu0) / elapsed,
+    }
+    print(json.dumps(stats), flush=True)
 
 
-async def latency(n: int, seconds: float) -> dict[str, float]:
-    """Arrival -> setpoint-sent latency (ms) and GCS CPU per vehicle (% of one core) at 50 Hz."""
+def start_emitter(n: int, port: int, seconds: float, streams: str) -> subprocess.Popen[str]:
+    args = [sys.executable, __file__, "--emit", str(n), str(port), str(seconds), streams]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+
+
+def stop_emitter(proc: subprocess.Popen[str]) -> dict[str, float]:
+    """SIGTERM the emitter and read its figures (NaN if it printed none)."""
+    proc.terminate()
+    try:
+        out, _ = proc.communicate(timeout=10.0)
+        return dict(json.loads(out.strip().splitlines()[-1]))
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        proc.kill()
+        proc.wait()
+        return {"emitter_rate_ratio": math.nan, "emitter_cpu_pct": math.nan}
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
+    """Arrival -> setpoint-sent latency (ms), GCS CPU (% of one core) and the share of the
+    emitted messages decoded, at 50 Hz."""
     mission = ring_mission(n)
     seq = flying_sequence(mission)
     arrived: dict[int, float] = {}
@@ -152,18 +377,23 @@ async def latency(n: int, seconds: float) -> dict[str, float]:
             if msg.get_type() == "LOCAL_POSITION_NED":
                 arrived[vehicle.sysid] = now
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), on_message).open()
-    proc = subprocess.Popen(
-        [sys.executable, __file__, "--emit", str(n), str(port), str(seconds + 1.0)]
-    )
-    await asyncio.sleep(1.0)  # let the emitter start; measurement starts after
-    cpu0, wall0, k = time.process_time(), time.monotonic(), 0
-    while time.monotonic() - wall0 < seconds:
+    proc = start_emitter(n, port, seconds + 30.0, streams)
+    deadline = time.monotonic() + 30.0  # the emitter's imports take a second or two
+    while time.monotonic() < deadline and any(v.last_heard is None for v in seq.fleet.vehicles):
+        await asyncio.sleep(0.05)
+    # A warm-up second of ticks (the connection's commands, the first real states), then measure.
+    wall0, k, missed = time.monotonic(), 0, 0
+    cpu0 = rx0 = start = math.nan
+    while (elapsed := time.monotonic() - wall0) < WARM_UP_S + seconds:
+        if k == int(WARM_UP_S * RATE_HZ):
+            cpu0, rx0, start, missed = time.process_time(), link.received, elapsed, 0
+            lat_ms.clear()
         k += 1
-        await asyncio.sleep(max(0.0, wall0 + k / RATE_HZ - time.monotonic()))
+        late = time.monotonic() - (wall0 + k / RATE_HZ)
+        missed += late >= 1.0 / RATE_HZ  # started a whole period after its deadline
+        await asyncio.sleep(max(0.0, -late))
         seq.tick(time.monotonic() - t_start)
         for vehicle in seq.fleet.vehicles:
             for msg in vehicle.drain()[0]:
@@ -172,18 +402,23 @@ async def latency(n: int, seconds: float) -> dict[str, float]:
             t_arr = arrived.pop(vehicle.sysid, None)
             if t_arr is not None:
                 lat_ms.append((t_sent - t_arr) * 1e3)
-    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    wall = time.monotonic() - wall0 - start
+    cpu = (time.process_time() - cpu0) / wall
+    rx = (link.received - rx0) / wall
+    emitter = stop_emitter(proc)
     link.close()
-    proc.wait()
     return {
-        "latency_p50_ms": float(np.percentile(lat_ms, 50)),
-        "latency_p99_ms": float(np.percentile(lat_ms, 99)),
+        "lat_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else math.nan,
+        "lat_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms else math.nan,
+        "cpu_pct": 100.0 * cpu,
         "cpu_pct_per_vehicle": 100.0 * cpu / n,
-        "cpu_pct_total": 100.0 * cpu,
+        "gcs_rx_ratio": rx / messages_per_s(n, streams),
+        "ticks_missed_pct": 100.0 * missed / max(1, k - int(WARM_UP_S * RATE_HZ)),
+        **emitter,
     }
 
 
-def mavsdk_loop(n: int, seconds: float) -> dict[str, float]:
+def mavsdk_loop(n: int, seconds: float, streams: str) -> dict[str, float]:
     """The same 50 Hz loop the way a MAVSDK user writes it: one System per vehicle, telemetry
     callbacks, Offboard.set_acceleration_ned per vehicle (MAVSDK 4, in-process C++ library)."""
     from mavsdk import ComponentType, Configuration, Mavsdk
@@ -192,14 +427,10 @@ def mavsdk_loop(n: int, seconds: float) -> dict[str, float]:
 
     mission = ring_mission(n)
     formation = Formation(mission)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
-    proc = subprocess.Popen(
-        [sys.executable, __file__, "--emit", str(n), str(port), str(seconds + 25.0)]
-    )
+    proc = start_emitter(n, port, seconds + 60.0, streams)
     deadline = time.monotonic() + 20.0
     while sdk.system_count() < n and time.monotonic() < deadline:
         time.sleep(0.05)  # MAVSDK's own discovery, in its own threads
@@ -224,8 +455,11 @@ def mavsdk_loop(n: int, seconds: float) -> dict[str, float]:
         offboard.append(Offboard(system))
     lat_ms: list[float] = []
     active = np.ones(n, dtype=bool)
-    cpu0, wall0, k = time.process_time(), time.monotonic(), 0
-    while time.monotonic() - wall0 < seconds:
+    wall0, k, cpu0, start = time.monotonic(), 0, math.nan, math.nan
+    while (elapsed := time.monotonic() - wall0) < WARM_UP_S + seconds:
+        if k == int(WARM_UP_S * RATE_HZ):  # a warm-up second first, as for ours
+            cpu0, start = time.process_time(), elapsed
+            lat_ms.clear()
         k += 1
         time.sleep(max(0.0, wall0 + k / RATE_HZ - time.monotonic()))
         cmd = formation.commands(k / RATE_HZ, p, v, eta, active)
@@ -235,64 +469,136 @@ def mavsdk_loop(n: int, seconds: float) -> dict[str, float]:
             t_arr = arrived.pop(j, None)
             if t_arr is not None:
                 lat_ms.append((time.monotonic() - t_arr) * 1e3)
-    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
-    proc.kill()
-    proc.wait()
+    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0 - start)
+    emitter = stop_emitter(proc)
     return {
         "systems": float(len(systems)),
-        "latency_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else float("nan"),
-        "latency_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms else float("nan"),
-        "cpu_pct_per_vehicle": 100.0 * cpu / n,
-        "cpu_pct_total": 100.0 * cpu,
+        "lat_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else math.nan,
+        "lat_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms else math.nan,
+        "cpu_pct": 100.0 * cpu,
+        **emitter,
     }
+
+
+def mavsdk_in_subprocess(n: int, seconds: float, streams: str) -> dict[str, float] | None:
+    """:func:`mavsdk_loop` in its own process (its threads and CPU time apart from ours); None
+    if it failed or MAVSDK did not discover every vehicle."""
+    args = [sys.executable, __file__, "--mavsdk", str(n), "--seconds", str(seconds)]
+    try:
+        out = subprocess.run(
+            [*args, "--streams", streams],
+            capture_output=True,
+            text=True,
+            timeout=seconds + WARM_UP_S + 90.0,
+        )
+        result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        return None
+    return result if result.get("systems") == n else None
+
+
+def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str, Any]:
+    """One row: every figure for ``n`` vehicles sending stream set ``streams``."""
+    cost = tick_cost(n, streams)
+    lat = asyncio.run(latency(n, seconds, streams))
+    mav = mavsdk_in_subprocess(n, seconds, streams) if with_mavsdk else None
+    row: dict[str, Any] = {
+        "n": n,
+        "streams": streams,
+        "msgs_per_s": messages_per_s(n, streams),
+        "decode_us": cost["decode_us"],
+        "tick_us": cost["tick_us"],
+        "us_per_vehicle": (cost["decode_us"] + cost["tick_us"]) / n,
+        "msgs_per_tick": cost["msgs_per_tick"],
+        **{key: lat[key] for key in ("lat_p50_ms", "lat_p99_ms", "cpu_pct", "gcs_rx_ratio")},
+        "cpu_pct_per_vehicle": lat["cpu_pct_per_vehicle"],
+        "ticks_missed_pct": lat["ticks_missed_pct"],
+        "emitter_rate_ratio": lat["emitter_rate_ratio"],
+        "emitter_cpu_pct": lat["emitter_cpu_pct"],
+        "mavsdk_cpu_pct": None,
+        "mavsdk_lat_p50_ms": None,
+        "mavsdk_lat_p99_ms": None,
+        "mavsdk_emitter_rate_ratio": None,
+        "ratio": None,
+        "cores": os.cpu_count(),
+        "load_1min": os.getloadavg()[0],
+        "seconds": seconds,
+    }
+    if mav is not None:
+        row["mavsdk_cpu_pct"] = mav["cpu_pct"]
+        row["mavsdk_lat_p50_ms"] = mav["lat_p50_ms"]
+        row["mavsdk_lat_p99_ms"] = mav["lat_p99_ms"]
+        row["mavsdk_emitter_rate_ratio"] = mav["emitter_rate_ratio"]
+        row["ratio"] = mav["cpu_pct"] / max(lat["cpu_pct"], 1e-9)
+    # NaN is not JSON: a figure that could not be measured is null
+    return {k: None if isinstance(x, float) and math.isnan(x) else x for k, x in row.items()}
+
+
+def _fmt(x: float | None, spec: str, suffix: str = "") -> str:
+    return "-" if x is None else f"{x:{spec}}{suffix}"
+
+
+COLUMNS = (
+    ("N", "n", "d", ""),
+    ("streams", "streams", "s", ""),
+    ("msg/s", "msgs_per_s", ".0f", ""),
+    ("decode us", "decode_us", ".0f", ""),
+    ("tick us", "tick_us", ".0f", ""),
+    ("lat p50 ms", "lat_p50_ms", ".2f", ""),
+    ("lat p99 ms", "lat_p99_ms", ".2f", ""),
+    ("CPU %", "cpu_pct", ".1f", ""),
+    ("rx", "gcs_rx_ratio", ".2f", ""),
+    ("emitter", "emitter_rate_ratio", ".2f", ""),
+    ("MAVSDK CPU %", "mavsdk_cpu_pct", ".1f", ""),
+    ("MAVSDK lat p50 ms", "mavsdk_lat_p50_ms", ".2f", ""),
+    ("MAVSDK/ours CPU", "ratio", ".2f", "x"),
+)
+
+
+def print_row(row: dict[str, Any]) -> None:
+    print(" | ".join(_fmt(row[key], spec, suffix) for _, key, spec, suffix in COLUMNS), flush=True)
+    for who, key in (("GCS", "emitter_rate_ratio"), ("MAVSDK", "mavsdk_emitter_rate_ratio")):
+        ratio = row[key]
+        if ratio is not None and ratio < BEHIND:
+            print(
+                f"WARNING | N={row['n']} {row['streams']}: the emitter of the {who} run sent "
+                f"{100 * ratio:.0f} % of the messages due: that run's load is understated",
+                flush=True,
+            )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 254])
     parser.add_argument("--seconds", type=float, default=5.0)
-    parser.add_argument("--emit", nargs=3, help=argparse.SUPPRESS)
+    parser.add_argument("--streams", nargs="+", choices=STREAM_SETS, default=list(STREAM_SETS))
+    parser.add_argument("--json", type=Path, help="also write the rows here, a list of objects")
+    parser.add_argument("--no-mavsdk", action="store_true", help="skip the MAVSDK loop")
+    parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.emit:
-        emit(int(args.emit[0]), int(args.emit[1]), float(args.emit[2]))
+        emit(int(args.emit[0]), int(args.emit[1]), float(args.emit[2]), args.emit[3])
         return
     if args.mavsdk:
-        print(json.dumps(mavsdk_loop(args.mavsdk, args.seconds)))
+        print(json.dumps(mavsdk_loop(args.mavsdk, args.seconds, args.streams[0])))
         return
-    print(f"{os.cpu_count()} cores; control rate {RATE_HZ:g} Hz")
-    head = ["N", "decode us", "tick us", "us/veh", "lat p50 ms", "lat p99 ms", "CPU %/veh"]
-    head += ["CPU % all", "MAVSDK CPU % all", "MAVSDK lat p50 ms", "MAVSDK/ours CPU"]
-    print(" | ".join(head))
+    if any(not 1 <= n <= 254 for n in args.sizes):
+        parser.error("--sizes: 1 to 254 vehicles (system ids 1..254; 255 is the GCS)")
+    print(
+        f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz; "
+        f"{args.seconds:g} s per run"
+    )
+    print(" | ".join(head for head, *_ in COLUMNS), flush=True)
+    rows = []
     for n in args.sizes:
-        cost = tick_cost(n, 200)
-        lat = asyncio.run(latency(n, args.seconds))
-        per = (cost["decode_us"] + cost["tick_us"]) / n
-        mav = mavsdk_in_subprocess(n, args.seconds)
-        row = [f"{n}", f"{cost['decode_us']:.0f}", f"{cost['tick_us']:.0f}", f"{per:.1f}"]
-        row += [f"{lat['latency_p50_ms']:.2f}", f"{lat['latency_p99_ms']:.2f}"]
-        row += [f"{lat['cpu_pct_per_vehicle']:.2f}", f"{lat['cpu_pct_total']:.1f}"]
-        if mav is None:
-            row += ["-", "-", "-"]
-        else:
-            ratio = mav["cpu_pct_total"] / max(lat["cpu_pct_total"], 1e-9)
-            row += [f"{mav['cpu_pct_total']:.1f}", f"{mav['latency_p50_ms']:.2f}", f"{ratio:.1f}x"]
-        print(" | ".join(row), flush=True)
-
-
-def mavsdk_in_subprocess(n: int, seconds: float) -> dict[str, float] | None:
-    """:func:`mavsdk_loop` in its own process (its threads and CPU time apart from ours)."""
-    try:
-        out = subprocess.run(
-            [sys.executable, __file__, "--mavsdk", str(n), "--seconds", str(seconds)],
-            capture_output=True,
-            text=True,
-            timeout=seconds + 90.0,
-        )
-        result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
-    except (subprocess.TimeoutExpired, ValueError, IndexError):
-        return None
-    return result if result.get("systems") == n else None
+        for streams in args.streams:
+            rows.append(measure(n, streams, args.seconds, not args.no_mavsdk))
+            print_row(rows[-1])
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":
