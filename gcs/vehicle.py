@@ -320,8 +320,8 @@ class Vehicle:
             self._set_origin(_origin_from(home, local), "HOME_POSITION")
 
     def _on_global_position(self, msg: Message, now: float) -> None:
-        if self.position_at is None:
-            return
+        if self.position_at is None or self._outranked("GLOBAL_POSITION_INT"):
+            return  # before the geodesy: PX4 streams this at 50 Hz by default
         here = self._geodetic("GLOBAL_POSITION_INT", msg.lat, msg.lon, msg.alt)
         if here is not None:
             self._set_origin(_origin_from(here, tuple(self.position_ned)), "GLOBAL_POSITION_INT")
@@ -385,12 +385,16 @@ class Vehicle:
         if kind is not None:  # a fix and a local position each plausible, their origin not
             self._reject(kind, f"local origin {origin} from {source}")
             return
-        rank = ("GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN")
-        if self.origin_source is not None and rank.index(source) < rank.index(self.origin_source):
+        if self._outranked(source):
             return
         if self.origin_source != source:
             self._note("detail", f"local origin from {source}: {origin[0]:.7f}, {origin[1]:.7f}")
         self.origin, self.origin_source = origin, source
+
+    def _outranked(self, source: str) -> bool:
+        """Whether the origin already comes from a better source than ``source``."""
+        have = self.origin_source
+        return have is not None and _ORIGIN_RANK.index(source) < _ORIGIN_RANK.index(have)
 
     def _refresh(self, now: float) -> None:
         if self.stale and self.has_state():
@@ -554,6 +558,10 @@ def _enum_name(enum: type[IntEnum], value: int | None) -> str:
     except ValueError:
         return str(value)
 
+
+# Sources of a local origin, worst first: PX4's own origin beats one derived from home, which
+# beats one derived from a position fix and the local position at the same moment.
+_ORIGIN_RANK = ("GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN")
 
 _HANDLERS = {
     "HEARTBEAT": Vehicle._on_heartbeat,
