@@ -29,10 +29,13 @@ more than 10 % behind gets a warning line.
 Measured per (N, stream set):
 
 1. **tick cost** (sans-I/O, no sockets): ``decode_us``, a full 20 ms period's datagrams of the
-   stream set through the link's decoder (gcs.mavlink.link.Link.received_bytes: pymavlink
-   parse, then Vehicle.handle), the median over one 2 s schedule cycle (every stream's phase
-   once); ``tick_us``, one control tick (fleet state, formation law, safety layer, one
-   SET_POSITION_TARGET_LOCAL_NED per vehicle encoded to MAVLink 2 bytes);
+   stream set through the link's decoder as the station opens it (gcs.mavlink.link: frames
+   split and checked compiled, the hot states decoded compiled, the other messages the station
+   reads by pymavlink, the rest dropped unparsed; then Vehicle.handle), the median over one
+   2 s schedule cycle (every stream's phase once), beside ``decode_pymavlink_us``, the same
+   datagrams all through pymavlink (a link without a wanted set, as before); ``tick_us``, one
+   control tick (fleet state, formation law, safety layer, one SET_POSITION_TARGET_LOCAL_NED
+   per vehicle encoded to MAVLink 2 bytes);
 2. **end-to-end latency** over real UDP on 127.0.0.1: an emitter process sends every vehicle's
    streams through one socket (vehicles told apart by system id, as behind a MAVLink router);
    the GCS runs its 50 Hz schedule on absolute deadlines, measured from a second after every
@@ -81,10 +84,11 @@ from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.fleet import Fleet  # noqa: E402
 from gcs.mavlink import px4  # noqa: E402
-from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec  # noqa: E402
+from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr, PeerCodec  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
+from gcs.vehicle import HANDLED_IDS  # noqa: E402
 
 RATE_HZ = 50.0
 STREAM_SETS = ("px4", "minimal")
@@ -246,12 +250,11 @@ def schedule(mission: Mission, streams: str) -> list[list[bytes]]:
     return slots
 
 
-def tick_datagrams(mission: Mission, streams: str) -> list[list[bytes]]:
-    """Every datagram arriving in each 20 ms period of one cycle."""
+def tick_datagrams(mission: Mission, streams: str) -> list[list[list[bytes]]]:
+    """The datagrams arriving in each 20 ms period of one cycle, slot by slot (the bursts the
+    GCS's socket reads at one wake-up each)."""
     slots = schedule(mission, streams)
-    return [
-        [d for slot in slots[k * SLOTS : (k + 1) * SLOTS] for d in slot] for k in range(CYCLE_TICKS)
-    ]
+    return [slots[k * SLOTS : (k + 1) * SLOTS] for k in range(CYCLE_TICKS)]
 
 
 def messages_per_s(n: int, streams: str) -> float:
@@ -270,28 +273,44 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
         if vehicle is not None:
             vehicle.handle(msg, now)
 
-    link = Link(parse_url("udpin://127.0.0.1:14550"), on_message)  # never opened: no socket
+    url = parse_url("udpin://127.0.0.1:14550")  # never opened: no socket
+
+    def on_state(
+        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
+    ) -> None:
+        vehicle = seq.fleet.by_sysid.get(sysid)
+        if vehicle is not None:
+            vehicle.take_state(msgid, values, now)
+
+    link = Link(url, on_message, wanted=HANDLED_IDS, on_state=on_state)
+    everything = Link(url, on_message)  # the same bytes all through pymavlink, for comparison
     codec = PeerCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     ticks = tick_datagrams(mission, streams)
-    decode_us, tick_us = [], []
+    decode_us, pymavlink_us, tick_us = [], [], []
     for k in range(CYCLE_TICKS + 5):
         now = k / RATE_HZ
+        bursts = [[(data, EMITTER_ADDR) for data in slot] for slot in ticks[k % CYCLE_TICKS]]
         t0 = time.perf_counter()
-        for data in ticks[k % CYCLE_TICKS]:
-            link.received_bytes(data, EMITTER_ADDR)
+        for burst in bursts:
+            everything.received_datagrams(burst)
         t1 = time.perf_counter()
+        for burst in bursts:
+            link.received_datagrams(burst)
+        t2 = time.perf_counter()
         seq.tick(now)
         for vehicle in seq.fleet.vehicles:
             for msg in vehicle.drain()[0]:
                 codec.encode(msg)
-        t2 = time.perf_counter()
+        t3 = time.perf_counter()
         if k >= 5:  # after the first ticks (numba compilation, caches)
-            decode_us.append((t1 - t0) * 1e6)
-            tick_us.append((t2 - t1) * 1e6)
+            pymavlink_us.append((t1 - t0) * 1e6)
+            decode_us.append((t2 - t1) * 1e6)
+            tick_us.append((t3 - t2) * 1e6)
     return {
         "decode_us": float(np.median(decode_us)),
+        "decode_pymavlink_us": float(np.median(pymavlink_us)),
         "tick_us": float(np.median(tick_us)),
-        "msgs_per_tick": sum(len(t) for t in ticks) / CYCLE_TICKS,
+        "msgs_per_tick": sum(len(slot) for t in ticks for slot in t) / CYCLE_TICKS,
     }
 
 
@@ -378,7 +397,7 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
                 arrived[vehicle.sysid] = now
 
     port = free_port()
-    link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), on_message).open()
+    link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), on_message, wanted=HANDLED_IDS).open()
     proc = start_emitter(n, port, seconds + 30.0, streams)
     deadline = time.monotonic() + 30.0  # the emitter's imports take a second or two
     while time.monotonic() < deadline and any(v.last_heard is None for v in seq.fleet.vehicles):
@@ -507,6 +526,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         "streams": streams,
         "msgs_per_s": messages_per_s(n, streams),
         "decode_us": cost["decode_us"],
+        "decode_pymavlink_us": cost["decode_pymavlink_us"],
         "tick_us": cost["tick_us"],
         "us_per_vehicle": (cost["decode_us"] + cost["tick_us"]) / n,
         "msgs_per_tick": cost["msgs_per_tick"],
@@ -543,6 +563,7 @@ COLUMNS = (
     ("streams", "streams", "s", ""),
     ("msg/s", "msgs_per_s", ".0f", ""),
     ("decode us", "decode_us", ".0f", ""),
+    ("pymavlink us", "decode_pymavlink_us", ".0f", ""),
     ("tick us", "tick_us", ".0f", ""),
     ("lat p50 ms", "lat_p50_ms", ".2f", ""),
     ("lat p99 ms", "lat_p99_ms", ".2f", ""),

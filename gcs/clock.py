@@ -12,8 +12,8 @@
   on the new offset between vehicle and wall time (the emulator restarted, ahead). Times behind
   the clock (a vehicle that rebooted) are never followed backwards.
 
-Both offer ``now()``, ``observe(msg)`` and ``await wait_until(t)``; the schedule in
-:mod:`gcs.station` uses nothing else.
+Both offer ``now()``, ``observe(msg)``, ``observe_ms(time_boot_ms)`` and ``await
+wait_until(t)``; the schedule in :mod:`gcs.station` uses nothing else.
 """
 
 from __future__ import annotations
@@ -37,6 +37,9 @@ class WallClock:
         return (time.monotonic() - self.t0) * self.scale
 
     def observe(self, msg: mavlink.MAVLink_message) -> None:
+        """Wall time ignores the vehicles."""
+
+    def observe_ms(self, t_ms: float) -> None:
         """Wall time ignores the vehicles."""
 
     async def wait_until(self, t: float) -> float:
@@ -72,8 +75,11 @@ class VehicleClock:
 
     def observe(self, msg: mavlink.MAVLink_message) -> None:
         t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is None:
-            return
+        if t_ms is not None:
+            self.observe_ms(t_ms)
+
+    def observe_ms(self, t_ms: float) -> None:
+        """A vehicle's time_boot_ms (a decoded state's, gcs.mavlink.fastcodec)."""
         t, wall = t_ms / 1000.0, time.monotonic()
         if t <= self.t_vehicle:
             return

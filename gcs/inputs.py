@@ -55,14 +55,21 @@ def position_bound(fence_min: Iterable[float], fence_max: Iterable[float]) -> fl
 
 
 def local_state(
-    position: tuple[float, ...], velocity: tuple[float, ...], bound_m: float = MAX_POSITION_M
+    position: tuple[float, float, float],
+    velocity: tuple[float, float, float],
+    bound_m: float = MAX_POSITION_M,
 ) -> str | None:
     """LOCAL_POSITION_NED's x, y, z and vx, vy, vz; coordinates within ``bound_m``."""
-    if not _finite(position) or not _finite(velocity):
+    # Spelt out, not over generators: it runs for every state of every vehicle (50 Hz x 254).
+    x, y, z = position
+    vx, vy, vz = velocity
+    isfinite = math.isfinite
+    finite = isfinite(x) and isfinite(y) and isfinite(z)
+    if not (finite and isfinite(vx) and isfinite(vy) and isfinite(vz)):
         return "non-finite local position"
-    if max(abs(x) for x in position) > bound_m:
+    if abs(x) > bound_m or abs(y) > bound_m or abs(z) > bound_m:
         return "local position out of range"
-    if math.sqrt(sum(x * x for x in velocity)) > MAX_SPEED_MPS:
+    if math.sqrt(vx * vx + vy * vy + vz * vz) > MAX_SPEED_MPS:
         return "speed out of range"
     return None
 
@@ -80,7 +87,7 @@ def reachable(
 
 def attitude(roll: float, pitch: float, yaw: float) -> str | None:
     """ATTITUDE's Euler angles (rad)."""
-    if not _finite((roll, pitch, yaw)):
+    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
         return "non-finite attitude"
     half = math.pi / 2 + ANGLE_SLACK_RAD
     if abs(roll) > math.pi + ANGLE_SLACK_RAD or abs(yaw) > math.pi + ANGLE_SLACK_RAD:

@@ -44,7 +44,7 @@ from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
 from gcs.sequence import IDLE_RATE_HZ, Config, Sequence
 from gcs.setpoints import CommandKind
-from gcs.vehicle import Streams, Vehicle
+from gcs.vehicle import HANDLED_IDS, Streams, Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0
 QUIETEN_PERIOD_S = 1.0
@@ -154,14 +154,31 @@ class Station:
             # Parsed and CRC-checked only as far as pymavlink could: no definition, no use.
             self.unknown_messages += 1
             return
-        sysid = msg.get_srcSystem()
+        vehicle = self._admit(link, msg.get_srcSystem(), px4.is_autopilot_heartbeat(msg), addr)
+        if vehicle is not None:
+            self.clock.observe(msg)
+            vehicle.handle(msg, self.clock.now())
+            self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
+
+    def _on_state(
+        self, link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
+    ) -> None:
+        """A state the link decoded compiled (LOCAL_POSITION_NED, ATTITUDE): as a message."""
+        vehicle = self._admit(link, sysid, False, addr)
+        if vehicle is not None:
+            self.clock.observe_ms(values[0])
+            vehicle.take_state(msgid, values, self.clock.now())
+            self._flush_vehicle(vehicle)
+
+    def _admit(self, link: Link, sysid: int, is_autopilot: bool, addr: Addr) -> Vehicle | None:
+        """The vehicle a message from ``sysid`` at ``addr`` is for, or None (dropped, counted:
+        gcs.fleet pins each vehicle to the path of its first heartbeat)."""
         if (
             self.plan is not None
             and sysid in self.fleet.by_sysid
             and len(self.fleet.paths) < len(self.fleet.by_sysid)
         ):
             self._quieten(link, addr)
-        is_autopilot = px4.is_autopilot_heartbeat(msg)
         path = (link, None if link.carrier.stream else addr)
         vehicle = self.fleet.admit(sysid, is_autopilot, path)
         if isinstance(vehicle, str):
@@ -171,14 +188,12 @@ class Station:
                     f"[yellow]vehicle {sysid}: packets from {addr[0]}:{addr[1]} claim its "
                     f"system id; it is pinned to {pinned[0]}:{pinned[1]} (ignored, counted)[/]"
                 )
-            return
+            return None
         self.routes[sysid] = (link, addr)
         for text in self.fleet.repinned:
             self.console.print(f"[yellow]{text}[/]")
         self.fleet.repinned.clear()
-        self.clock.observe(msg)
-        vehicle.handle(msg, self.clock.now())
-        self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
+        return vehicle
 
     def _quieten(self, link: Link, addr: Addr) -> None:
         """On a slow link, every vehicle whose heartbeat has not been heard yet is sent the
@@ -269,6 +284,8 @@ class Station:
                     self._on_message,
                     signing_key=self.options.signing_key,
                     tlog=self.tlog,
+                    wanted=HANDLED_IDS,
+                    on_state=self._on_state,
                 )
                 self.links.append(await link.open())
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -309,6 +326,7 @@ class Station:
             "landed_disarmed": all(not v.armed for v in self.fleet.vehicles),
             "malformed_datagrams": sum(link.malformed for link in self.links),
             "messages_received": sum(link.received for link in self.links),
+            "messages_ignored": sum(link.ignored for link in self.links),  # valid, never read
             "messages_sent": sum(link.sent for link in self.links),
             "messages_dropped": sum(link.dropped for link in self.links),
             "foreign_messages": self.fleet.dropped_by_kind(fleet_module.UNKNOWN_SYSID),

@@ -196,13 +196,28 @@ class Vehicle:
 
     def handle(self, msg: Message, now: float) -> None:
         """Update the state from one message this vehicle sent."""
+        self._heard(now)
+        handler = _HANDLERS.get(msg.get_type())
+        if handler is not None:
+            handler(self, msg, now)
+
+    def take_state(self, msgid: int, values: list[float], now: float) -> None:
+        """A LOCAL_POSITION_NED or ATTITUDE as :mod:`gcs.mavlink.fastcodec` decoded it
+        (time_boot_ms, then the message's fields in order), taken as :meth:`handle` takes the
+        message."""
+        self._heard(now)
+        if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self._local_state(
+                (values[1], values[2], values[3]), (values[4], values[5], values[6]), now
+            )
+        elif msgid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            self._attitude((values[1], values[2], values[3]), now)
+
+    def _heard(self, now: float) -> None:
         self.last_heard = now
         if self.lost:
             self.lost = False
             self._note("info", "link back")
-        handler = _HANDLERS.get(msg.get_type())
-        if handler is not None:
-            handler(self, msg, now)
 
     def _on_heartbeat(self, msg: Message, now: float) -> None:
         if not px4.is_autopilot_heartbeat(msg):
@@ -240,7 +255,11 @@ class Vehicle:
 
     def _on_local_position(self, msg: Message, now: float) -> None:
         position = (float(msg.x), float(msg.y), float(msg.z))
-        velocity = (float(msg.vx), float(msg.vy), float(msg.vz))
+        self._local_state(position, (float(msg.vx), float(msg.vy), float(msg.vz)), now)
+
+    def _local_state(
+        self, position: tuple[float, float, float], velocity: tuple[float, float, float], now: float
+    ) -> None:
         kind = inputs.local_state(position, velocity, self.max_position_m)
         if kind is not None:
             self._reject(kind, f"LOCAL_POSITION_NED {position} {velocity}")
@@ -286,7 +305,9 @@ class Vehicle:
         return False
 
     def _on_attitude(self, msg: Message, now: float) -> None:
-        angles = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+        self._attitude((float(msg.roll), float(msg.pitch), float(msg.yaw)), now)
+
+    def _attitude(self, angles: tuple[float, float, float], now: float) -> None:
         kind = inputs.attitude(*angles)
         if kind is not None:
             self._reject(kind, f"ATTITUDE {angles}")
@@ -576,3 +597,5 @@ _HANDLERS = {
     "PARAM_VALUE": Vehicle._on_param_value,
     "STATUSTEXT": Vehicle._on_statustext,
 }
+# What the station decodes; a link counts and drops the rest unparsed (gcs.mavlink.link).
+HANDLED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in _HANDLERS)

@@ -113,9 +113,12 @@ class _Datagrams(_Carrier):
 
     async def open(self) -> None:
         where = (self.endpoint.host, self.endpoint.port)
-        side = {"remote": where} if self.outbound else {"local": where}
         try:
-            self.socket = await DatagramSocket.open(self.link.received_bytes, **side)
+            self.socket = await DatagramSocket.open(
+                local=None if self.outbound else where,
+                remote=where if self.outbound else None,
+                on_batch=self.link.received_datagrams,
+            )
         except OSError as exc:
             raise self._error(exc) from None
 

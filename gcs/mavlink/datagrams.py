@@ -22,6 +22,7 @@ from collections.abc import Callable
 
 Addr = tuple[str, int]
 OnDatagram = Callable[[bytes, Addr], None]
+OnBatch = Callable[[list[tuple[bytes, Addr]]], None]
 # Datagrams taken in one wake-up before the reader lets other tasks run (the control tick).
 BATCH = 512
 MAX_DATAGRAM = 65535
@@ -31,13 +32,19 @@ RECEIVE_BUFFER = 4 << 20
 
 
 class DatagramSocket:
-    """One UDP socket: ``on_datagram(data, (host, port))`` for every datagram it receives."""
+    """One UDP socket: ``on_datagram(data, (host, port))`` for every datagram it receives, or
+    ``on_batch([(data, (host, port)), ...])`` once per wake-up with every datagram it read."""
 
     def __init__(
-        self, sock: socket.socket, on_datagram: OnDatagram | None, connected: bool
+        self,
+        sock: socket.socket,
+        on_datagram: OnDatagram | None,
+        connected: bool,
+        on_batch: OnBatch | None = None,
     ) -> None:
         self.sock: socket.socket | None = sock
         self.on_datagram = on_datagram
+        self.on_batch = on_batch
         self.connected = connected
         self.errors = 0  # ICMP errors reported (nobody listening at a destination)
         self.wakeups = 0  # reads that found datagrams: datagrams / wakeups is the batch size
@@ -50,6 +57,7 @@ class DatagramSocket:
         *,
         local: Addr | None = None,
         remote: Addr | None = None,
+        on_batch: OnBatch | None = None,
     ) -> DatagramSocket:
         """Bind to ``local`` and/or connect to ``remote``; OSError (a busy port, an unknown
         host) as the socket calls raise it."""
@@ -70,7 +78,7 @@ class DatagramSocket:
         except OSError:
             sock.close()
             raise
-        self = cls(sock, on_datagram, connected=remote is not None)
+        self = cls(sock, on_datagram, remote is not None, on_batch)
         self._reader = loop.create_task(self._read(sock), name=f"udp {sock.getsockname()}")
         return self
 
@@ -89,10 +97,8 @@ class DatagramSocket:
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
                 continue
             self.wakeups += 1
-            self._deliver(data, addr)
-            for _ in range(BATCH - 1):
-                if self.sock is None:
-                    return  # closed by a handler
+            batch = [(data, (addr[0], addr[1]))]
+            while len(batch) < BATCH:
                 try:
                     data, addr = sock.recvfrom(MAX_DATAGRAM)
                 except BlockingIOError:
@@ -100,15 +106,24 @@ class DatagramSocket:
                 except (ConnectionRefusedError, ConnectionResetError):
                     self.errors += 1
                     continue
-                self._deliver(data, addr)
-            else:
+                batch.append((data, (addr[0], addr[1])))
+            self._deliver(batch)
+            if len(batch) == BATCH:
                 await asyncio.sleep(0)  # a full batch: let the control tick run first
 
-    def _deliver(self, data: bytes, addr: tuple[str, int] | tuple[str, int, int, int]) -> None:
-        if self.on_datagram is None:
+    def _deliver(self, batch: list[tuple[bytes, Addr]]) -> None:
+        if self.on_batch is not None:
+            self._guarded(self.on_batch, batch)  # a bug loses the rest of its burst
             return
+        for data, addr in batch:
+            if self.sock is None or self.on_datagram is None:
+                return  # closed by the handler
+            self._guarded(self.on_datagram, data, addr)
+
+    @staticmethod
+    def _guarded(handler: Callable[..., None], *args: object) -> None:
         try:
-            self.on_datagram(data, (addr[0], addr[1]))
+            handler(*args)
         except Exception as exc:  # a bug in a handler: shown with its traceback, reading goes on
             asyncio.get_running_loop().call_exception_handler(
                 {"message": "exception in a datagram handler", "exception": exc}

@@ -53,6 +53,7 @@ unchecked, as pymavlink does.
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -324,6 +325,56 @@ def _decode(buf: np.ndarray, crc_extra: np.ndarray) -> tuple[np.ndarray, np.ndar
     rows = _split(buf, crc_extra)
     index, values = _hot(buf, rows)
     return rows, index, values
+
+
+@jit
+def _decode_datagrams(
+    buf: np.ndarray, ends: np.ndarray, crc_extra: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_decode` of each datagram ``buf[ends[d - 1]:ends[d]]`` on its own, in one call:
+    (9, chunks) rows (offsets into ``buf``, row 8 the datagram), clean (D,), hot index, values."""
+    count = ends.shape[0]
+    out = np.full((9, 2 * (buf.shape[0] // 9) + 3 * count), -1, dtype=np.int64)  # as _split's
+    clean = np.ones(count, dtype=np.bool_)
+    rows = 0
+    start = 0
+    for d in range(count):
+        stop = ends[d]
+        part = _split(buf[start:stop], crc_extra)
+        chunks = part.shape[1]
+        clean[d] = chunks > 0
+        for r in range(chunks):
+            for c in range(8):
+                out[c, rows + r] = part[c, r]
+            out[0, rows + r] += start
+            out[8, rows + r] = d
+            if part[7, r] != OK or part[6, r] != 0:
+                clean[d] = False
+        rows += chunks
+        start = stop
+    found = out[:, :rows]
+    index, values = _hot(buf, found)
+    return found, clean, index, values
+
+
+class Datagrams(NamedTuple):
+    """:func:`decode_datagrams` of a burst: the chunks of every datagram, offsets into the
+    datagrams joined end to end; which datagram each chunk is from; whether each datagram is
+    *clean* (at least one chunk, every one an :data:`OK`, unsigned frame); the hot states."""
+
+    frames: Frames
+    datagram: np.ndarray  # (chunks,) int64
+    clean: np.ndarray  # (datagrams,) bool
+    hot: HotStates
+
+
+def decode_datagrams(datagrams: Sequence[bytes]) -> tuple[bytes, Datagrams]:
+    """(the datagrams joined, their :class:`Datagrams`): each one split as :func:`decode` would
+    split it alone (a frame never spans two), the whole burst in one compiled call."""
+    joined = b"".join(datagrams)
+    ends = np.cumsum(np.fromiter(map(len, datagrams), dtype=np.int64, count=len(datagrams)))
+    rows, clean, index, values = _decode_datagrams(_as_array(joined), ends, CRC_EXTRA)
+    return joined, Datagrams(Frames(rows[:8]), rows[8], clean, HotStates(index, values))
 
 
 def _as_array(data: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:

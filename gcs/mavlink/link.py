@@ -21,6 +21,9 @@ import logging
 from collections import OrderedDict
 from collections.abc import Callable
 
+import numpy as np
+
+from gcs.mavlink import fastcodec
 from gcs.mavlink.carriers import CARRIERS
 from gcs.mavlink.codec import (
     GCS_COMPONENT_ID,
@@ -39,6 +42,9 @@ from gcs.mavlink.urls import Endpoint
 log = logging.getLogger(__name__)
 
 OnMessage = Callable[["Link", Message, Addr], None]
+# (link, message id, sysid, compid, values, addr) of a hot state (gcs.mavlink.fastcodec): values
+# are time_boot_ms then the message's fields, in HotStates.values' order.
+OnState = Callable[["Link", int, int, int, list[float], Addr], None]
 
 MAX_PEERS = 256
 
@@ -57,6 +63,8 @@ class Link:
         tlog: Tlog | None = None,
         system_id: int = GCS_SYSTEM_ID,
         component_id: int = GCS_COMPONENT_ID,
+        wanted: frozenset[int] | None = None,
+        on_state: OnState | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.on_message = on_message
@@ -72,7 +80,18 @@ class Link:
         self.malformed = 0  # rejected chunks: garbage runs, bad CRCs or signatures, truncations
         self.rejections = RejectionLog()  # which signing rejections get a log line
         self._signing_hinted: set[Addr] = set()  # peers told they sign while we have no key
+        # Message ids handed on (None: all); with ``on_state`` the hot ones go there, decoded
+        # compiled, and clean datagrams skip pymavlink for all else (:meth:`received_datagrams`).
+        self.wanted = wanted
+        self.on_state = on_state
+        self._fast = (
+            wanted is not None
+            and on_state is not None
+            and signing_key is None
+            and not self.carrier.stream
+        )
         self.received = 0
+        self.ignored = 0  # received, valid, not wanted
         self.sent = 0
         self.dropped = 0  # outgoing packets a stream could not take (see TCP_QUEUE_BYTES)
 
@@ -80,6 +99,8 @@ class Link:
         """Bind, connect or open the carrier; :class:`LinkError` if what the URL names cannot be
         used (busy port, unknown host, missing device). A TCP client that is refused keeps
         trying in the background."""
+        if self._fast:  # compiled now (seconds on a cold cache), not on a vehicle's time
+            fastcodec.decode_datagrams([b""])
         await self.carrier.open()
         return self
 
@@ -115,10 +136,56 @@ class Link:
 
     def received_bytes(self, data: bytes, addr: Addr) -> None:
         """What the carrier read from ``addr``: decode, count, hand every message on."""
-        messages, errors = self._codec(addr).decode(data)
+        if self._fast:
+            self.received_datagrams([(data, addr)])
+        else:
+            self._hand_on(*self._codec(addr).decode(data), addr, len(data))
+
+    def received_datagrams(self, batch: list[tuple[bytes, Addr]]) -> None:
+        """A burst of datagrams the carrier read, in order, as :meth:`received_bytes` takes each.
+
+        On a fast link (a wanted set and ``on_state``, no key, datagrams) the burst is split and
+        checked in one compiled call (:func:`gcs.mavlink.fastcodec.decode_datagrams`). In a
+        clean datagram (every frame valid and unsigned: every datagram of a healthy link) the
+        wanted hot states go to ``on_state`` without a message object, the other wanted
+        messages through pymavlink, the rest nowhere: counted and kept in the tlog. Any other
+        datagram is left to pymavlink whole, so that anything odd is decoded, counted and
+        logged exactly as on a link without this path."""
+        if not self._fast:
+            for data, addr in batch:
+                self.received_bytes(data, addr)
+            return
+        assert self.wanted is not None and self.on_state is not None
+        wanted, on_state, tlog = self.wanted, self.on_state, self.tlog
+        joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
+        hot = dict(zip(found.hot.frame.tolist(), found.hot.values.tolist(), strict=True))
+        chunks = found.frames.rows[:5].T.tolist()  # offset, length, msgid, sysid, compid
+        first = np.searchsorted(found.datagram, np.arange(len(batch) + 1)).tolist()
+        for d, ((data, addr), clean) in enumerate(zip(batch, found.clean.tolist(), strict=True)):
+            if not clean:
+                self._hand_on(*self._codec(addr).decode(data), addr, len(data))
+                continue
+            codec = self._codec(addr)  # the peer is heard (and the least recently heard kept)
+            for c in range(first[d], first[d + 1]):
+                offset, length, msgid, sysid, compid = chunks[c]
+                if msgid not in wanted:
+                    self.received += 1
+                    self.ignored += 1
+                    if tlog is not None:
+                        tlog.write(joined[offset : offset + length])
+                elif c in hot:
+                    self.received += 1
+                    if tlog is not None:
+                        tlog.write(joined[offset : offset + length])
+                    on_state(self, msgid, sysid, compid, hot[c], addr)
+                else:
+                    packet = joined[offset : offset + length]
+                    self._hand_on(*codec.decode(packet), addr, length)
+
+    def _hand_on(self, messages: list[Message], errors: list[str], addr: Addr, size: int) -> None:
         if errors:
             self.malformed += len(errors)
-            self._log_errors(errors, addr, len(data))
+            self._log_errors(errors, addr, size)
         if (
             self.signing_key is None
             and addr not in self._signing_hinted

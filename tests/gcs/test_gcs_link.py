@@ -475,3 +475,78 @@ def test_a_flood_from_many_ports_keeps_a_bounded_set_of_peers() -> None:
     assert len(gcs.peers) == link_module.MAX_PEERS
     assert ("127.0.0.1", 24999) in gcs.peers and len(inbox.messages) == 2500
     assert len(gcs.rejections._peers) <= link_module.MAX_PEERS
+
+
+def highres_imu() -> mavlink.MAVLink_message:
+    return mavlink.MAVLink_highres_imu_message(7, *([0.5] * 13), 0x1FFF)
+
+
+STATE_FIELDS = {
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+}
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unparsed(
+    tmp_path: Path,
+) -> None:
+    """With a wanted set and on_state (gcs.mavlink.fastcodec): the hot states go to on_state
+    with pymavlink's values, bit for bit; other wanted messages as pymavlink objects, in order;
+    unwanted ones counted and kept in the tlog; a datagram with anything odd in it takes the
+    pymavlink path whole and is reported as before."""
+    port = free_port()
+    got: list[tuple[str, int, int, list[float]]] = []
+    arrived = asyncio.Event()
+
+    def on_message(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
+        got.append((msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), []))
+        arrived.set()
+
+    def on_state(
+        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: object
+    ) -> None:
+        got.append((mavlink.mavlink_map[msgid].msgname, sysid, compid, values))
+        arrived.set()
+
+    ids = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE")
+    wanted = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ids)
+    tlog = Tlog(tmp_path / "t.tlog")
+    url = parse_url(f"udpin://127.0.0.1:{port}")
+    gcs = await Link(url, on_message, tlog=tlog, wanted=wanted, on_state=on_state).open()
+    lpn = mavlink.MAVLink_local_position_ned_message(1234, 1.5, -2.25, -3.1, 0.1, 0.0, -0.7)
+    att = mavlink.MAVLink_attitude_message(1250, 0.01, -0.02, 3.1, 0.0, 0.0, 0.0)  # trimmed zeros
+    packets = [raw_packet(m, sysid=3) for m in (lpn, heartbeat(), highres_imu(), att)]
+    bundle = b"".join(packets[:3])  # several frames in one datagram, as PX4 may send them
+    corrupt = bytearray(packets[0])
+    corrupt[-1] ^= 0xFF
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for data in (*packets, bundle, bytes(corrupt) + packets[3]):
+            sock.sendto(data, ("127.0.0.1", port))
+        async with asyncio.timeout(5):
+            while len(got) < 6:
+                arrived.clear()
+                await arrived.wait()
+        reference = PeerCodec(255, 190)
+        expected = [m for data in (*packets, bundle, packets[3]) for m in reference.decode(data)[0]]
+        expected = [m for m in expected if m.get_type() in ids]
+        assert [g[0] for g in got] == [m.get_type() for m in expected]
+        for (kind, sysid, compid, values), msg in zip(got, expected, strict=True):
+            assert (sysid, compid) == (msg.get_srcSystem(), msg.get_srcComponent())
+            if values:  # else a state in a datagram with a bad frame: on_message, from pymavlink
+                fields = [msg.time_boot_ms, *(getattr(msg, f) for f in STATE_FIELDS[kind])]
+                assert values[:7] == fields  # exact: float32 fields as pymavlink gives them
+        assert sum(1 for g in got if g[3]) == 3  # all but the one beside the corrupt frame
+        assert gcs.ignored == 2 and gcs.malformed == 1
+        assert gcs.received == len(got) + gcs.ignored
+    finally:
+        sock.close()
+        gcs.close()
+        tlog.close()
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    kinds = []
+    while (m := log.recv_match()) is not None:
+        kinds.append(m.get_type())
+    assert kinds.count("HIGHRES_IMU") == 2 and len(kinds) == gcs.received
