@@ -57,6 +57,15 @@ class Inbox:
                 await self.event.wait()
 
 
+def tlog_messages(path: Path) -> list[mavlink.MAVLink_message]:
+    """Every message of a tlog, as mavutil (MAVProxy's reader) reads it."""
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
 def heartbeat() -> mavlink.MAVLink_message:
     return mavlink.MAVLink_heartbeat_message(2, 12, 0x1D, px4.Px4Mode.AUTO_LOITER, 3, 3)
 
@@ -164,10 +173,7 @@ async def test_udpin_udpout_roundtrip_and_tlog(tmp_path: Path) -> None:
         gcs.close()
         vehicle.close()
         tlog.close()
-    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
-    kinds = []
-    while (m := log.recv_match()) is not None:
-        kinds.append((m.get_srcSystem(), m.get_type()))
+    kinds = [(m.get_srcSystem(), m.get_type()) for m in tlog_messages(tmp_path / "t.tlog")]
     assert kinds == [(1, "HEARTBEAT")] * 3 + [(255, "COMMAND_LONG")]
 
 
@@ -545,8 +551,5 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         sock.close()
         gcs.close()
         tlog.close()
-    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
-    kinds = []
-    while (m := log.recv_match()) is not None:
-        kinds.append(m.get_type())
+    kinds = [m.get_type() for m in tlog_messages(tmp_path / "t.tlog")]
     assert kinds.count("HIGHRES_IMU") == 2 and len(kinds) == gcs.received
