@@ -88,7 +88,7 @@ from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr, PeerCodec  
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
-from gcs.vehicle import HANDLED_IDS  # noqa: E402
+from gcs.vehicle import HANDLED_IDS, Vehicle  # noqa: E402
 
 RATE_HZ = 50.0
 STREAM_SETS = ("px4", "minimal")
@@ -131,8 +131,28 @@ def flying_sequence(mission: Mission) -> Sequence:
     seq = Sequence.for_mission(mission.with_duration(80.0), fleet)  # the study caps 254 at 88 s
     seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
     for vehicle in fleet.vehicles:
+        settle(vehicle)
         vehicle.commanded = True
     return seq
+
+
+def settle(vehicle: Vehicle) -> None:
+    """Take ``vehicle`` through what a PX4 answers on connection (its heartbeat: OFFBOARD,
+    armed; an ACK for every command; the parameters read), so that a tick measures the
+    flight's steady state, not a connection's (commands retried, parameters asked again)."""
+    mav = mavlink.MAVLink(None, vehicle.sysid, px4.MAV_COMP_ID_AUTOPILOT1)
+
+    def hear(msg: mavlink.MAVLink_message) -> None:
+        vehicle.handle(mav.decode(bytearray(msg.pack(mav))), 0.0)
+
+    hear(plausible_message("HEARTBEAT", 0.0))
+    for msg in vehicle.drain()[0]:
+        if msg.get_type() == "COMMAND_LONG":
+            hear(mavlink.MAVLink_command_ack_message(msg.command, 0, 0, 0, GCS_SYSTEM_ID, 0))
+    for name, (_, value) in px4.PARAM_DEFAULTS.items():
+        if name in px4.READ_PARAMS:
+            hear(mavlink.MAVLink_param_value_message(name.encode(), value, 9, 0, 0))
+    vehicle.drain()
 
 
 def plausible_fields(name: str, altitude_m: float) -> dict[str, Any]:

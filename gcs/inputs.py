@@ -44,7 +44,7 @@ STATUSTEXTS_KEPT = 32
 
 
 def _finite(values: Iterable[float]) -> bool:
-    return all(math.isfinite(x) for x in values)
+    return all(map(math.isfinite, values))
 
 
 def position_bound(fence_min: Iterable[float], fence_max: Iterable[float]) -> float:

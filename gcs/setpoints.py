@@ -440,7 +440,7 @@ def refusal(msg: mavlink.MAVLink_message) -> str | None:
     """Why an encoded setpoint must not go out (a non-finite or out-of-range field), or None."""
     if isinstance(msg, mavlink.MAVLink_set_attitude_target_message):
         values = [*msg.q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust]
-        if not all(math.isfinite(x) for x in values):
+        if not all(map(math.isfinite, values)):
             return "non-finite attitude setpoint"
         if abs(_norm(*msg.q) - 1.0) > QUATERNION_NORM_TOLERANCE:
             return "attitude quaternion not of unit norm"
@@ -451,7 +451,7 @@ def refusal(msg: mavlink.MAVLink_message) -> str | None:
         position = (msg.x, msg.y, msg.z)
         velocity = (msg.vx, msg.vy, msg.vz)
         accel = (msg.afx, msg.afy, msg.afz)
-        if not all(math.isfinite(x) for x in (*position, *velocity, *accel, msg.yaw)):
+        if not all(map(math.isfinite, (*position, *velocity, *accel, msg.yaw))):
             return "non-finite position setpoint"
         mask = msg.type_mask
         if not mask & px4.TYPEMASK_POSITION and max(map(abs, position)) > inputs.MAX_POSITION_M:
