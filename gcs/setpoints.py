@@ -157,7 +157,7 @@ def separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.nd
 @jit
 def _separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:
     # Every pair once, compiled, no (3, N, N) temporaries: 254 vehicles are 32,000 pairs, about
-    # 50 us; numpy's broadcast took 2 ms. MAVLink's 254 system ids bound N, so a cell list
+    # 0.1 ms; numpy's broadcast took 2 ms. MAVLink's 254 system ids bound N, so a cell list
     # would not pay for itself (docs/architecture.md).
     n = p.shape[1]
     close = np.zeros(n, dtype=np.bool_)
