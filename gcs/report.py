@@ -55,6 +55,10 @@ class Recorder:
                 ]
                 cols += [f"active{k}", f"sent{k}"]
             self._csv.writerow(cols)
+        # One tick's vehicle columns in one %-format (C speed: 254 vehicles are 3,000 cells a
+        # tick); "nan" and "inf" become empty cells after it, as _fmt writes them.
+        self._row_format = ",".join(["%.4f"] * 10 + ["%d", "%d"]) if n else ""
+        self._row_format = ",".join([self._row_format] * n)
 
     def record(self, tick: Tick, jitter_ms: float) -> None:
         """One control tick: metrics during the formation phase, and a CSV row."""
@@ -83,13 +87,13 @@ class Recorder:
                 self._last.popleft()
         if self._csv is None or self._csv_file is None:
             return
-        row: list[object] = [f"{tick.now:.4f}", tick.phase.value, _fmt(tick.formation_t)]
         target = tick.target if tick.target is not None else np.full((3, n), math.nan)
         accel = tick.accel if tick.accel is not None else np.full((3, n), math.nan)
-        for k in range(n):
-            row += [_fmt(x) for x in (*tick.p[:, k], *target[:, k], err[k], *accel[:, k])]
-            row += [int(tick.active[k]), int(tick.sent[k])]
-        self._csv.writerow(row)
+        cells = np.vstack([tick.p, target, err, accel, tick.active, tick.sent]).T
+        vehicles = self._row_format % tuple(cells.ravel().tolist())
+        vehicles = vehicles.replace("-inf", "").replace("inf", "").replace("nan", "")
+        head = f"{tick.now:.4f},{tick.phase.value},{_fmt(tick.formation_t)}"
+        self._csv_file.write(f"{head},{vehicles}\r\n" if n else f"{head}\r\n")
         if tick.now - self._last_flush >= 1.0:
             self._last_flush = tick.now
             self._csv_file.flush()

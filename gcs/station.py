@@ -168,7 +168,8 @@ class Station:
         if vehicle is not None:
             self.clock.observe_ms(values[0])
             vehicle.take_state(msgid, values, self.clock.now())
-            self._flush_vehicle(vehicle)
+            if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
+                self._flush_vehicle(vehicle)
 
     def _admit(self, link: Link, sysid: int, is_autopilot: bool, addr: Addr) -> Vehicle | None:
         """The vehicle a message from ``sysid`` at ``addr`` is for, or None (dropped, counted:

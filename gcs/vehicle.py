@@ -178,6 +178,10 @@ class Vehicle:
         """The last COMMAND_ACK result for ``command``, None while unanswered."""
         return self.acks.get(command)
 
+    def has_news(self) -> bool:
+        """Whether :meth:`drain` would give anything."""
+        return bool(self._outbox or self._notices)
+
     def drain(self) -> tuple[list[Message], list[Notice]]:
         """Messages to send to this vehicle and notices produced since the last drain."""
         out, notes = self._outbox, self._notices
