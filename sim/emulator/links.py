@@ -78,6 +78,7 @@ class _Endpoint:
     def __init__(self, link: Links, indices: list[int], default_remote: Address) -> None:
         self.link = link
         self.indices = indices
+        self.index_of = {link.sysids[i]: i for i in indices}
         self.remote = default_remote
         self.codec = receiver(link.sysids[indices[0]], link.signing_key)
         self.socket: DatagramSocket | None = None
@@ -97,13 +98,17 @@ class _Endpoint:
         if self.link.signing_key is None or all(m.get_signed() for m in msgs):
             self.remote = addr  # PX4 answers whoever spoke last
         for msg in msgs:
+            # Every handler takes any value a decoded message can carry (absurd ones are
+            # ignored or refused as PX4 does: tests/sim/test_sim_handlers.py), so an exception
+            # here is a bug of ours and propagates.
             target = getattr(msg, "target_system", 0)
-            for i in self.indices:
-                if len(self.indices) == 1 or target in (0, self.link.sysids[i]):
-                    # Every handler takes any value a decoded message can carry (absurd ones
-                    # are ignored or refused as PX4 does: tests/sim/test_sim_handlers.py), so
-                    # an exception here is a bug of ours and propagates.
+            if len(self.indices) == 1:
+                self.link.deliver(self.indices[0], msg)
+            elif target == 0:  # a broadcast: every vehicle on the port
+                for i in self.indices:
                     self.link.deliver(i, msg)
+            elif (index := self.index_of.get(target)) is not None:
+                self.link.deliver(index, msg)
 
     def send(self, data: bytes) -> None:
         if self.socket is not None and self.socket.send(data, self.remote):
