@@ -17,9 +17,13 @@ async def emulator() -> AsyncIterator[Callable[..., Any]]:
     started: list[Emulator] = []
 
     async def start(
-        mission: Mission, path: Path, extra: list[str] | None = None, shared: bool = False
+        mission: Mission,
+        path: Path,
+        extra: list[str] | None = None,
+        shared: bool = False,
+        speed: float | None = None,
     ) -> Emulator:
-        emu = Emulator(mission, path, extra or [], shared)
+        emu = Emulator(mission, path, extra or [], shared, speed)
         started.append(emu)
         await emu.start()
         return emu

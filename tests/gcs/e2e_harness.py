@@ -25,6 +25,7 @@ from udp_ports import free_udp_ports
 from gcs.core.mission import Mission, load_mission
 from gcs.sequence import Phase
 from gcs.station import Options, Station
+from gcs.vehicle import Streams
 from sim.model.inner import AttitudeLoopKind
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -41,14 +42,22 @@ def speed_for(mission: Mission) -> float:
 class Emulator:
     """``python -m sim serve`` for one mission on private ports, with a fault control port."""
 
-    def __init__(self, mission: Mission, path: Path, extra: list[str], shared: bool) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        path: Path,
+        extra: list[str],
+        shared: bool,
+        speed: float | None = None,
+    ) -> None:
         self.n = mission.n
-        self.speed = speed_for(mission)
+        self.speed = speed or speed_for(mission)
         self.path = path
         self.extra = extra
         self.shared = shared
-        self.vehicle_base = free_udp_ports(self.n)
-        self.gcs_base = free_udp_ports(self.n)
+        ports = 1 if shared else self.n
+        self.vehicle_base = free_udp_ports(ports)
+        self.gcs_base = free_udp_ports(ports)
         self.control_port = free_udp_ports(1)
         self.proc: asyncio.subprocess.Process | None = None
         self.output: list[str] = []
@@ -117,12 +126,18 @@ def mission_of(name: str, law: str = "improved", duration: float | None = None) 
 
 
 def station_for(
-    mission: Mission, emu: Emulator, tmp: Path, command: str, signing_key: bytes | None = None
+    mission: Mission,
+    emu: Emulator,
+    tmp: Path,
+    command: str,
+    signing_key: bytes | None = None,
+    streams: Streams | None = None,
 ) -> Station:
     options = Options(
         urls=emu.urls,
         command=command,
         signing_key=signing_key,
+        streams=streams,
         time_scale=emu.speed,
         vehicle_clock=True,  # follow the emulator's clock even when it falls behind
         log_dir=tmp,
@@ -156,9 +171,9 @@ def offline_rmse(mission: Mission, attitude_loop: AttitudeLoopKind = "mission") 
     return [u["pos_rmse_m"] for u in run.summary()["uavs"]]
 
 
-def flight_budget(mission: Mission) -> float:
+def flight_budget(mission: Mission, speed: float | None = None) -> float:
     """Wall seconds a whole flight may take: connect, goto, formation, landing."""
-    return (60.0 + mission.duration_s + 60.0) / speed_for(mission) + 30.0
+    return (60.0 + mission.duration_s + 60.0) / (speed or speed_for(mission)) + 30.0
 
 
 async def fly_in_formation(
