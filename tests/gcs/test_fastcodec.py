@@ -278,3 +278,47 @@ def test_crc_table() -> None:
     assert fastcodec.CRC_EXTRA[0] == mavlink.MAVLink_heartbeat_message.crc_extra
     assert fastcodec.CRC_EXTRA[32] == 185
     assert (fastcodec.CRC_EXTRA >= 0).sum() == len(mavlink.mavlink_map)
+
+
+def _random_value(ftype: str, rng: random.Random) -> object:
+    if rng.random() < 0.3:
+        return 0  # some zeros, so that MAVLink 2's trimming of trailing zeros is exercised
+    if ftype in ("float", "double"):
+        return struct.unpack("<f", struct.pack("<f", rng.uniform(-1e4, 1e4)))[0]
+    bits = int("".join(c for c in ftype if c.isdigit()) or 8)
+    if ftype.startswith("u"):
+        return rng.randrange(0, 2**bits)
+    return rng.randrange(-(2 ** (bits - 1)), 2 ** (bits - 1))
+
+
+def _random_fields(cls: type[mavlink.MAVLink_message], rng: random.Random) -> list[object]:
+    """Random values for every field of ``cls``, in its constructor's order."""
+    out: list[object] = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes, strict=True):
+        length = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+        if length:
+            out.append([_random_value(ftype, rng) for _ in range(length)])
+        else:
+            out.append(_random_value(ftype, rng))
+    return out
+
+
+def test_encode_is_byte_for_byte_pymavlinks_for_every_numeric_message() -> None:
+    rng = random.Random(12)
+    checked = 0
+    for cls in mavlink.mavlink_map.values():
+        if "char" in cls.fieldtypes:
+            continue
+        for _ in range(3):
+            msg = cls(*_random_fields(cls, rng))
+            seq, sysid, compid = rng.randrange(256), rng.randrange(1, 256), rng.randrange(256)
+            mav = mavlink.MAVLink(None, sysid, compid)
+            mav.seq = seq
+            theirs = bytes(msg.pack(mav))
+            ours = fastcodec.encode(msg, seq, sysid, compid)
+            assert ours == theirs, cls.msgname
+            assert bytes(msg.get_msgbuf()) == theirs and msg.get_seq() == seq
+            checked += 1
+    assert checked > 400
+    text = mavlink.MAVLink_statustext_message(4, b"hello", 0, 0)
+    assert fastcodec.encode(text, 0, 1, 1) is None  # text fields: pymavlink's
