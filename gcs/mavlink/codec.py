@@ -30,7 +30,6 @@ from typing import BinaryIO, TypeAlias
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.mavlink import fastcodec
 from gcs.mavlink.urls import LinkError
 
 Addr: TypeAlias = tuple[str, int]
@@ -236,11 +235,7 @@ class PeerCodec:
             # restarted having seen later timestamps takes a "new stream" more than a minute
             # behind its own time for a replay. Never behind the wall clock, always increasing.
             signing.timestamp = max(signing.timestamp, signing_timestamp())
-            packet = bytes(msg.pack(self.mav))
-        else:  # pymavlink's bytes, its checksum compiled (a fifth of the cost), unless text
-            mav = self.mav
-            fast = fastcodec.encode(msg, mav.seq, mav.srcSystem, mav.srcComponent)
-            packet = fast if fast is not None else bytes(msg.pack(mav))
+        packet = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         return packet
 
@@ -253,7 +248,9 @@ class PeerCodec:
             return self.encode(msg)
         frame = bytearray(packet)
         frame[4] = self.mav.seq  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
-        frame[-2:] = struct.pack("<H", fastcodec.checksum(frame[:-2], msg.crc_extra))
+        crc = mavlink.x25crc(frame[1:-2])  # the header after the magic, then the payload
+        crc.accumulate(bytes([msg.crc_extra]))
+        frame[-2:] = struct.pack("<H", crc.crc)
         self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(frame)
 

@@ -52,7 +52,6 @@ unchecked, as pymavlink does.
 
 from __future__ import annotations
 
-import struct
 import sys
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -82,8 +81,6 @@ assert sorted(HOT_IDS) == list(range(ATTITUDE, LOCAL_POSITION_NED + 1))  # see _
 _MAGIC_V1 = 0xFE
 _MAGIC_V2 = 0xFD
 _SIGNATURE_LEN = 13
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, msgid
-_CRC = struct.Struct("<H")
 # Bytes of payload read per hot message: time_boot_ms (uint32) then seven float32 fields.
 _HOT_WIDTH = 32
 
@@ -401,53 +398,3 @@ def decode(data: bytes | bytearray | memoryview | np.ndarray) -> tuple[Frames, H
     """:func:`split` then :func:`hot_states` in one compiled call (the cheapest per datagram)."""
     rows, index, values = _decode(_as_array(data), CRC_EXTRA)
     return Frames(rows), HotStates(index, values)
-
-
-@jit
-def _frame_crc(frame: np.ndarray, extra: int) -> int:
-    return _x25(frame, 1, frame.shape[0], extra)
-
-
-def checksum(frame: bytes | bytearray, crc_extra: int) -> int:
-    """The X.25 checksum of a frame (magic byte, header, payload; no checksum yet)."""
-    return int(_frame_crc(np.frombuffer(frame, dtype=np.uint8), crc_extra))
-
-
-def _numeric(cls: type[mavlink.MAVLink_message]) -> bool:
-    return "char" not in cls.fieldtypes
-
-
-# Per message class: whether :func:`encode` packs it (no text fields; those go to pymavlink).
-_NUMERIC = {cls: _numeric(cls) for cls in mavlink.mavlink_map.values()}
-
-
-def encode(msg: mavlink.MAVLink_message, seq: int, sysid: int, compid: int) -> bytes | None:
-    """``msg`` as an unsigned MAVLink 2 frame, byte for byte what pymavlink 2.4.50's ``pack``
-    makes (its payload packer, trailing zeros trimmed, X.25 checksum compiled); None for a
-    message with text fields, which pymavlink packs. Also sets the message's header, payload,
-    checksum and bytes as ``pack`` does."""
-    cls = type(msg)
-    if not _NUMERIC.get(cls, False):
-        return None
-    values: list[float | int] = []
-    for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-        value = getattr(msg, name)
-        if length:
-            values.extend(value)
-        else:
-            values.append(value)
-    payload = cls.unpacker.pack(*values)
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    msgid = cls.id
-    header = _HEADER_V2.pack(_MAGIC_V2, plen, 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
-    body = bytearray(header)
-    body += payload[:plen]
-    crc = checksum(body, cls.crc_extra)
-    frame = bytes(body) + _CRC.pack(crc)
-    msg._header = mavlink.MAVLink_header(msgid, 0, 0, plen, seq, sysid, compid)
-    msg._payload = payload[:plen]
-    msg._crc = crc
-    msg._msgbuf = bytearray(frame)
-    return frame
