@@ -60,16 +60,12 @@ def local_state(
     bound_m: float = MAX_POSITION_M,
 ) -> str | None:
     """LOCAL_POSITION_NED's x, y, z and vx, vy, vz; coordinates within ``bound_m``."""
-    # Spelt out, not over generators: it runs for every state of every vehicle (50 Hz x 254).
-    x, y, z = position
-    vx, vy, vz = velocity
-    isfinite = math.isfinite
-    finite = isfinite(x) and isfinite(y) and isfinite(z)
-    if not (finite and isfinite(vx) and isfinite(vy) and isfinite(vz)):
+    if not _finite(position) or not _finite(velocity):
         return "non-finite local position"
+    x, y, z = position
     if abs(x) > bound_m or abs(y) > bound_m or abs(z) > bound_m:
         return "local position out of range"
-    if math.sqrt(vx * vx + vy * vy + vz * vz) > MAX_SPEED_MPS:
+    if math.hypot(*velocity) > MAX_SPEED_MPS:
         return "speed out of range"
     return None
 
@@ -87,7 +83,7 @@ def reachable(
 
 def attitude(roll: float, pitch: float, yaw: float) -> str | None:
     """ATTITUDE's Euler angles (rad)."""
-    if not (math.isfinite(roll) and math.isfinite(pitch) and math.isfinite(yaw)):
+    if not _finite((roll, pitch, yaw)):
         return "non-finite attitude"
     half = math.pi / 2 + ANGLE_SLACK_RAD
     if abs(roll) > math.pi + ANGLE_SLACK_RAD or abs(yaw) > math.pi + ANGLE_SLACK_RAD:
