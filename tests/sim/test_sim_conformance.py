@@ -72,6 +72,7 @@ def _altitude_loop(gcs, _previous: float) -> float:
     return min(max(0.5 + 0.12 * (lpn.z + 3.0) + 0.15 * lpn.vz, 0.2), 0.8)
 
 
+@pytest.mark.flight
 @pytest.mark.asyncio
 @pytest.mark.timeout(90)
 @pytest.mark.parametrize(

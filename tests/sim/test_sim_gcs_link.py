@@ -159,6 +159,7 @@ def command(sysid: int, cmd: int, *params: float) -> Any:
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 @pytest.mark.asyncio
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize(("name", "rates"), [("tetrahedron", "sitl"), ("cube", None)])
