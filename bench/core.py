@@ -65,12 +65,15 @@ def per_step_us(n: int, steps: int) -> float:
     loop = inner.for_mission(base)
     af = airframe(base)
     trace = lockstep.new_trace(steps + 1, n)
-    held = np.zeros((4, n))
-    lockstep.run_steps(setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, 1, 1e-3, 1, trace)
+    none = np.zeros((0, lockstep.DISTURBANCE_ROWS, n)), np.zeros((0, n, n))
+
+    def steps_from_rest(count: int) -> None:
+        state = lockstep.new_loop(x0.copy())
+        lockstep.run_steps(setup, loop, af, state, 0, count, 1e-3, 1, none[0], trace, none[1])
+
+    steps_from_rest(1)  # compiles
     t0 = time.perf_counter()
-    lockstep.run_steps(
-        setup, loop, af, x0.copy(), np.zeros((3, 3, n)), held, 0, steps, 1e-3, 1, trace
-    )
+    steps_from_rest(steps)
     return (time.perf_counter() - t0) / steps * 1e6
 
 

@@ -108,6 +108,9 @@ class VehicleClock:
             # If nothing arrives, extrapolated time reaches t after this many wall seconds.
             wall = (t - self.t_vehicle + self.stall_s) / self.scale
             wall -= time.monotonic() - self.w_vehicle
+            # asyncio.timeout, not wait_for: 3.11's wait_for loses a cancellation that arrives
+            # as the event is set (cpython gh-86296), and the station would fly on.
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._event.wait(), max(wall, 1e-3))
+                async with asyncio.timeout(max(wall, 1e-3)):
+                    await self._event.wait()
         return (now - t) * 1000.0

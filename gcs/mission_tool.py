@@ -70,8 +70,9 @@ TARGETS = tuple(trajectory.KINDS)  # helix first: the default
 ADJACENCIES = get_args(Graph.model_fields["adjacency"].annotation)
 
 
-class _Refused(Exception):
-    """A mistake on the command line; the message names the option."""
+class Refused(ValueError):
+    """A mistake on the command line (or in a shape a sweep asks for); the message names the
+    option."""
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -202,7 +203,7 @@ def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
             words = sys.argv[1:] if argv is None else list(argv)
             return _new(args, shlex.join(["python", "-m", "gcs", *words]))
         return _check(args)
-    except (_Refused, MissionError) as exc:
+    except (Refused, MissionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
@@ -213,12 +214,12 @@ def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
 def _only(args: argparse.Namespace, option: str, allowed: bool, who: str) -> None:
     given = getattr(args, option.lstrip("-").replace("-", "_")) is not None
     if given and not allowed:
-        raise _Refused(f"{option}: only {who} takes it")
+        raise Refused(f"{option}: only {who} takes it")
 
 
 def _in(option: str, value: float, lo: float, hi: float, what: str = "") -> None:
     if not lo <= value <= hi:
-        raise _Refused(f"{option}: expected {what or f'{lo:g} to {hi:g}'}, got {value:g}")
+        raise Refused(f"{option}: expected {what or f'{lo:g} to {hi:g}'}, got {value:g}")
 
 
 def _shape(args: argparse.Namespace, edge: float) -> tuple[np.ndarray, str]:
@@ -231,7 +232,7 @@ def _shape(args: argparse.Namespace, edge: float) -> tuple[np.ndarray, str]:
     if shape in shapes.FIXED_N:
         n = shapes.FIXED_N[shape]
         if args.n is not None and args.n != n:
-            raise _Refused(f"--n: a {shape} has {n} vehicles, got {args.n}")
+            raise Refused(f"--n: a {shape} has {n} vehicles, got {args.n}")
         solid = {"tetrahedron": shapes.tetrahedron, "octahedron": shapes.octahedron}
         points = solid.get(shape, shapes.cube)(edge)
         kind = "Cube" if shape == "cube" else f"Regular {shape}"
@@ -244,7 +245,7 @@ def _shape(args: argparse.Namespace, edge: float) -> tuple[np.ndarray, str]:
             sides = DEFAULT_SIDES if args.n is None else args.n // layers
         _in("--sides", sides, 3, MAX_VEHICLES // layers)
         if args.n is not None and args.n != sides * layers:
-            raise _Refused(f"--n: expected --sides x --layers = {sides * layers}, got {args.n}")
+            raise Refused(f"--n: expected --sides x --layers = {sides * layers}, got {args.n}")
         return shapes.prism(sides, layers, edge), (
             f"Prism of {layers} layers {edge:g} m apart, each a regular {sides}-gon of side "
             f"{edge:g} m ({sides * layers} UAVs)"
@@ -315,15 +316,43 @@ def _target_path(target: dict[str, Any], times: np.ndarray) -> np.ndarray:
     return np.array([trajectory.target_state(kind, params, float(t))[0] for t in times])
 
 
+def generate(shape: str, n: int | None = None) -> str:
+    """The file ``python -m gcs mission new SHAPE [--n N]`` writes, every other option at its
+    default (a sweep's ``shape`` and ``n`` axes); Refused names the option that does not fit."""
+    words = ["mission", "new", shape, *([] if n is None else ["--n", str(n)])]
+    parser = argparse.ArgumentParser(prog="python -m gcs")
+    configure(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(words)
+    return _generated(args, shlex.join(["python", "-m", "gcs", *words]))[0]
+
+
 def _new(args: argparse.Namespace, command: str) -> int:
     if args.output is not None and args.output.exists() and not args.force:
-        raise _Refused(f"{args.output}: the file exists; pass --force to overwrite it")
+        raise Refused(f"{args.output}: the file exists; pass --force to overwrite it")
+    text, summary = _generated(args, command)
+    if args.output is None:
+        sys.stdout.write(text)
+        return 0
+    try:
+        with args.output.open("w" if args.force else "x", encoding="utf-8") as file:
+            file.write(text)
+    except OSError as exc:
+        raise Refused(f"{args.output}: cannot write: {exc.strerror or exc}") from None
+    print(
+        f"{args.output}: {summary}. Check it: python -m gcs mission check "
+        f"{shlex.quote(str(args.output))}"
+    )
+    return 0
+
+
+def _generated(args: argparse.Namespace, command: str) -> tuple[str, str]:
+    """The mission file the options ask for, checked by the loader, and a one-line summary."""
     limits = Limits()  # the schema's defaults, as every default below
     min_sep = limits.min_separation_m if args.min_separation is None else args.min_separation
     _in("--min-separation", min_sep, 0.0, math.inf, "0 m or more")  # the schema bounds the rest
     edge = DEFAULT_EDGE_M if args.edge is None else args.edge
     if not (edge > 0.0 and edge >= EDGE_PER_SEPARATION * min_sep):
-        raise _Refused(
+        raise Refused(
             f"--edge: expected more than 0 and at least {EDGE_PER_SEPARATION:g} x the separation "
             f"alarm {min_sep:g} m (the vehicles do not fly to their slots quite in step), "
             f"got {edge:g}"
@@ -345,7 +374,7 @@ def _new(args: argparse.Namespace, command: str) -> int:
     lowest = path[:, 2].min() + offsets[:, 2].min()
     if lowest < MIN_HEIGHT_M:
         option = "--start" if path[0, 2] <= path[-1, 2] else "--velocity"
-        raise _Refused(
+        raise Refused(
             f"{option}: the formation's lowest vehicle comes down to z = {lowest:.3g} m; "
             f"expected at least {MIN_HEIGHT_M:g} m above the ground the vehicles start on"
         )
@@ -379,19 +408,7 @@ def _new(args: argparse.Namespace, command: str) -> int:
     )
     source = str(args.output) if args.output is not None else f"mission new {args.shape}"
     mission = parse_mission(tomllib.loads(text), source)  # the file as written loads
-    if args.output is None:
-        sys.stdout.write(text)
-        return 0
-    try:
-        with args.output.open("w" if args.force else "x", encoding="utf-8") as file:
-            file.write(text)
-    except OSError as exc:
-        raise _Refused(f"{args.output}: cannot write: {exc.strerror or exc}") from None
-    print(
-        f"{args.output}: {title}; {mission.n} vehicles, {len(edges)} edges, R = {range_m:g} m. "
-        f"Check it: python -m gcs mission check {shlex.quote(str(args.output))}"
-    )
-    return 0
+    return text, f"{title}; {mission.n} vehicles, {len(edges)} edges, R = {range_m:g} m"
 
 
 def _rounded(points: np.ndarray) -> np.ndarray:
@@ -545,7 +562,7 @@ def _value(value: Any) -> str:
 
 def _check(args: argparse.Namespace) -> int:
     if args.figure is not None and args.no_figure:
-        raise _Refused("--no-figure: not with --figure")
+        raise Refused("--no-figure: not with --figure")
     mission = load_mission(args.file)
     print("\n".join(describe(mission, str(args.file))))
     if args.no_figure:
@@ -557,7 +574,7 @@ def _check(args: argparse.Namespace) -> int:
         print(f"figure: not written: {exc}")
         return 0
     except OSError as exc:
-        raise _Refused(f"{path}: cannot write the figure: {exc.strerror or exc}") from None
+        raise Refused(f"{path}: cannot write the figure: {exc.strerror or exc}") from None
     print(f"figure: {path}")
     return 0
 

@@ -249,6 +249,17 @@ class Station:
         if self.events is not None:
             self.events.write(f"{now:10.3f} {level:7} {text}\n")
 
+    def _restore_streams(self) -> None:
+        """PX4's default stream rates back on every vehicle the GCS set streams on (connected,
+        or asked on a slow link before its heartbeat), once, without waiting for the ACKs: the
+        GCS is leaving and the rates are a courtesy to the next client, never a safety matter."""
+        for vehicle in self.fleet.vehicles:
+            route = self.routes.get(vehicle.sysid)
+            if route is not None:
+                link, addr = route
+                for msg in vehicle.stream_restores():
+                    link.send(msg, addr)
+
     def _heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
             px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, px4.SystemStatus.ACTIVE, 3
@@ -298,6 +309,7 @@ class Station:
         finally:
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.remove_signal_handler(signal.SIGINT)
+            self._restore_streams()
             for link in self.links:
                 link.close()
             self.recorder.close()

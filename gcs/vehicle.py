@@ -178,6 +178,10 @@ class Vehicle:
         """The last COMMAND_ACK result for ``command``, None while unanswered."""
         return self.acks.get(command)
 
+    def awaiting(self, command: int) -> bool:
+        """Whether any ``command`` issued is still queued or unanswered."""
+        return any(p.command == command for p in self._pending)
+
     def has_news(self) -> bool:
         """Whether :meth:`drain` would give anything."""
         return bool(self._outbox or self._notices)
@@ -446,22 +450,28 @@ class Vehicle:
     def stream_requests(self) -> list[Message]:
         """The SET_MESSAGE_INTERVALs of :meth:`stream_intervals` as bare messages, untracked: for
         a vehicle heard on a slow link before its heartbeat, whose default streams drown it."""
-        return [
-            mavlink.MAVLink_command_long_message(
-                self.sysid,
-                px4.MAV_COMP_ID_AUTOPILOT1,
-                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                0,
-                msg_id,
-                interval,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-            for _, msg_id, interval in self.stream_intervals()
-        ]
+        return [self._interval(msg_id, interval) for _, msg_id, interval in self.stream_intervals()]
+
+    def stream_restores(self) -> list[Message]:
+        """What undoes :meth:`stream_requests` when the GCS leaves, untracked: interval 0, PX4's
+        "default rate" (``MavlinkReceiver::set_message_interval``), for every stream it set, so
+        the link is left as the autopilot's own configuration has it for the next client."""
+        return [self._interval(msg_id, 0.0) for _, msg_id, _ in self.stream_intervals()]
+
+    def _interval(self, msg_id: int, interval_us: float) -> Message:
+        return mavlink.MAVLink_command_long_message(
+            self.sysid,
+            px4.MAV_COMP_ID_AUTOPILOT1,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            msg_id,
+            interval_us,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _on_connect(self, now: float) -> None:
         """What the GCS asks of a newly heard PX4: the control streams (and no others it does

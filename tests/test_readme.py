@@ -65,6 +65,7 @@ def test_write_a_mission_section(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.flight
 @pytest.mark.timeout(900)
 def test_fly_real_vehicles_section_against_the_emulator(tmp_path):
     """The section's emulator line stands in for PX4 SITL on the same ports."""

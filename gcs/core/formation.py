@@ -125,6 +125,7 @@ def desired_states(setup: Setup, t: float) -> tuple[np.ndarray, np.ndarray, np.n
 @jit
 def formation_step(
     setup: Setup,
+    links: np.ndarray,
     t: float,
     p: np.ndarray,
     v: np.ndarray,
@@ -145,7 +146,9 @@ def formation_step(
     np.ndarray,
 ]:
     """(accel, thrust, attitude, pd, vd, adjacency, observer state, positions used) for all
-    vehicles at formation time ``t``, from the reported states, the observers' state ``obs``,
+    vehicles at formation time ``t`` over the declared edges ``links`` (N, N) that carried a
+    state this tick (``setup.links``, or fewer: a switching topology, a lost packet), from the
+    reported states, the observers' state ``obs``,
     the acceleration ``a_sent`` at the previous tick, ``dt`` (N,), each vehicle's time since
     its previous state sample (0: none new; gcs.core.observer), and ``age`` (N,), how old each
     state is at ``t``: the positions are brought to ``t`` with the blended velocity before the
@@ -154,9 +157,7 @@ def formation_step(
     pd, vd, ad = desired_states(setup, t)
     v_c, d_hat, obs = observer.observe(obs, p, v, a_sent, active, dt, setup.observer)
     p_now = p + v_c * age.reshape(1, -1)
-    a = topology.adjacency(
-        p_now, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active
-    )
+    a = topology.adjacency(p_now, links, setup.range_m, setup.adjacency_mode, setup.eta, active)
     acc, u1, eta_d = law.position_law(p_now, v_c, eta, pd, vd, ad, a, setup.law, d_hat)
     return acc, u1, eta_d, pd, vd, a, obs, p_now
 
@@ -218,6 +219,7 @@ class Formation:
         self._last_t = float(t)
         acc, u1, eta_d, pd, vd, a, self.observer, p_now = formation_step(
             self.setup,
+            self.setup.links,
             float(t),
             np.ascontiguousarray(p, dtype=float),
             np.ascontiguousarray(v, dtype=float),

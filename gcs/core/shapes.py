@@ -20,10 +20,12 @@ so :func:`range_for` measures it only there.
 from __future__ import annotations
 
 import math
+from typing import Literal, get_args
 
 import numpy as np
 
-SHAPES = ("ring", "line", "grid", "prism", "tetrahedron", "octahedron", "cube", "sphere")
+ShapeName = Literal["ring", "line", "grid", "prism", "tetrahedron", "octahedron", "cube", "sphere"]
+SHAPES: tuple[str, ...] = get_args(ShapeName)
 FIXED_N = {"tetrahedron": 4, "octahedron": 6, "cube": 8}  # shapes whose count is their own
 GRAPHS = ("nearest", "ring")
 # Two vehicles are neighbours when one is within this factor of the other's nearest distance:

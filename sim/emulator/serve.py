@@ -355,8 +355,9 @@ async def _serve(args: argparse.Namespace, fleet: EmulatedFleet, signing_key: by
                 ticks += 1
             if ticks < BATCH_TICKS and math.isfinite(args.speed):
                 wait = (fleet.t + dt - (loop.time() - start) * args.speed) / args.speed
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), timeout=max(wait, 0.0))
+                with contextlib.suppress(TimeoutError):  # not wait_for: see gcs.clock
+                    async with asyncio.timeout(max(wait, 0.0)):
+                        await stop.wait()
             else:
                 await asyncio.sleep(0)  # behind (or flat out): let the sockets in
     finally:

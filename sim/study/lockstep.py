@@ -55,8 +55,10 @@ class Trace(NamedTuple):
 class LoopState(NamedTuple):
     """What the loop carries from one chunk to the next: the model's state (12, N), the angle
     reference (3, 3, N), the law's held output (4, N: U1, desired angles), the rotors' thrust
-    (N,), the observers, the last commanded acceleration (3, N), and the law's outputs on their
-    way to the vehicles (D + 1, 4, N: a ground station's latency of D law samples)."""
+    (N,), the observers, the last commanded acceleration (3, N), the law's outputs on their
+    way to the vehicles (D + 1, 4, N: a ground station's latency of D law samples), and the
+    states on their way to the law (S + 1, 6, N: position and velocity as seen, S law samples
+    late)."""
 
     x: np.ndarray
     ref: np.ndarray
@@ -65,6 +67,7 @@ class LoopState(NamedTuple):
     obs: ObserverState
     accel: np.ndarray
     pipe: np.ndarray
+    seen: np.ndarray
 
 
 def new_trace(steps: int, n: int) -> Trace:
@@ -79,9 +82,10 @@ def new_trace(steps: int, n: int) -> Trace:
     )
 
 
-def new_loop(x: np.ndarray, delay_samples: int = 0) -> LoopState:
+def new_loop(x: np.ndarray, delay_samples: int = 0, state_delay_samples: int = 0) -> LoopState:
     """The loop at rest in state ``x`` (12, N), nothing commanded yet; the law's output reaches
-    the vehicles ``delay_samples`` law samples after it is computed."""
+    the vehicles ``delay_samples`` law samples after it is computed, and the law sees the
+    vehicles' states ``state_delay_samples`` law samples after they were measured."""
     n = x.shape[1]
     return LoopState(
         x,
@@ -91,7 +95,22 @@ def new_loop(x: np.ndarray, delay_samples: int = 0) -> LoopState:
         new_state(n),
         np.zeros((3, n)),
         np.zeros((delay_samples + 1, 4, n)),
+        np.zeros((state_delay_samples + 1, 6, n)),
     )
+
+
+@jit
+def _through(pipe: np.ndarray, value: np.ndarray, first: bool) -> np.ndarray:
+    """Push ``value`` into a delay line ``pipe`` (D + 1, ...) and give what leaves it: the value
+    pushed D pushes ago (on the ``first`` push the line fills with it: at rest before t = 0)."""
+    depth = pipe.shape[0]
+    for d in range(depth - 1):
+        pipe[d] = pipe[d + 1]
+    pipe[depth - 1] = value
+    if first:
+        for d in range(depth - 1):
+            pipe[d] = value
+    return pipe[0].copy()
 
 
 @jit
@@ -106,12 +125,14 @@ def run_steps(
     law_every: int,
     disturbance: np.ndarray,
     trace: Trace,
+    delivered: np.ndarray,
 ) -> LoopState:
     """Run steps k0 .. k0 + steps - 1 from ``state``, writing samples into ``trace``; returns
     the new state. The position law runs every ``law_every``-th step and its output is held in
-    between (1: every step). ``disturbance`` (J, 9, N) holds the estimate errors and gusts of the
-    law samples of this chunk, in order (J = 0: none)."""
-    x, ref, held, thrust, obs, a_prev, pipe = state
+    between (1: every step). ``disturbance`` (J, 12, N) holds the estimate errors and gusts of
+    the law samples of this chunk, in order (J = 0: none); ``delivered`` (J, N, N), which
+    declared edges carried their state at each of those samples (J = 0: all of them)."""
+    x, ref, held, thrust, obs, a_prev, pipe, seen = state
     n = x.shape[1]
     active = np.ones(n, dtype=np.bool_)
     omega_r = np.zeros(n)
@@ -122,6 +143,7 @@ def run_steps(
     lag = thrust_lag(af, dt)
     sample_dt = np.full(n, law_every * dt)
     fresh = np.zeros(n)  # every state is sampled when the law runs
+    links = setup.links
     j = 0
     for k in range(k0, k0 + steps):
         t = k * dt
@@ -135,21 +157,31 @@ def run_steps(
                 v_seen = v + disturbance[j, VELOCITY_ERROR]
                 gust = np.ascontiguousarray(disturbance[j, GUST])
                 att_error = np.ascontiguousarray(disturbance[j, ATTITUDE_ERROR])
-                j += 1
+            if delivered.shape[0] > 0:
+                links = setup.links * delivered[j]
+            j += 1
+            measured = np.empty((6, n))
+            measured[0:3] = p + p_error
+            measured[3:6] = v_seen
+            late = _through(seen, measured, k == 0)
             acc, u1, eta_d, pd, _, _, obs, _ = formation_step(
-                setup, t, p + p_error, v_seen, eta, active, obs, a_prev, sample_dt, fresh
+                setup,
+                links,
+                t,
+                np.ascontiguousarray(late[0:3]),
+                np.ascontiguousarray(late[3:6]),
+                eta,
+                active,
+                obs,
+                a_prev,
+                sample_dt,
+                fresh,
             )
             a_prev = acc
-            # The pipe holds the last D + 1 outputs, the oldest first: it goes out now.
-            depth = pipe.shape[0]
-            for d in range(depth - 1):
-                pipe[d] = pipe[d + 1]
-            pipe[depth - 1, 0] = u1
-            pipe[depth - 1, 1:4] = eta_d
-            if k == 0:
-                for d in range(depth - 1):
-                    pipe[d] = pipe[depth - 1]
-            held[:] = pipe[0]
+            out = np.empty((4, n))
+            out[0] = u1
+            out[1:4] = eta_d
+            held[:] = _through(pipe, out, k == 0)
         else:
             pd, _, _ = desired_states(setup, t)
         eta_d = np.ascontiguousarray(held[1:4]) - att_error
@@ -167,7 +199,7 @@ def run_steps(
         x, ref, thrust = plant.step(
             x, ref, thrust, eta_d, target, lag, af, inner, dt, gust, u, omega_r
         )
-    return LoopState(x, ref, held, thrust, obs, a_prev, pipe)
+    return LoopState(x, ref, held, thrust, obs, a_prev, pipe, seen)
 
 
 def attitude_error(trace: Trace) -> np.ndarray:

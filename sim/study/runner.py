@@ -26,6 +26,7 @@ CONDITIONS: tuple[Conditions, ...] = ("paper", "px4")
 FLIGHT_CONTROL_RATE_HZ = 50.0
 FLIGHT_DELAY_SAMPLES = 1
 
+LOSS_STREAM = 17  # per-edge packet loss's generator: default_rng([seed, this])
 CHUNK_S = 1.0  # progress granularity; the compiled loop runs a whole chunk per call
 DIVERGED_M = 1e3  # a run whose error passes this is stopped and reported as diverged
 
@@ -148,6 +149,8 @@ def run(
     seed: int = 0,
     delay_samples: int | None = None,
     link_schedule: np.ndarray | None = None,
+    edge_loss: float = 0.0,
+    state_delay_samples: int = 0,
 ) -> RunResult:
     """Simulate one mission for its duration at its step.
 
@@ -162,6 +165,10 @@ def run(
     samples late (None: the conditions' default, one under ``px4``, none under ``paper``).
     ``link_schedule`` (S, N, N): the declared edges of each chunk of CHUNK_S seconds in turn (a
     switching topology; the last holds to the end; None: the mission's edges throughout).
+    ``edge_loss``: each edge's state is lost, independently, with this probability at each law
+    sample, and the edge is out of the graph for that sample (seeded by ``seed`` on a stream of
+    its own, LOSS_STREAM). ``state_delay_samples``: the law sees the positions and velocities
+    this many law samples after they were measured (the attitude as it is: the inner loop's).
     ``on_progress(steps)`` after chunks."""
     real = conditions == "px4"
     loop_kind = attitude_loop or ("px4" if real else "mission")
@@ -175,11 +182,12 @@ def run(
     x0 = initial_state(mission.initial_positions, mission.initial_attitudes)
     if delay_samples is None:
         delay_samples = FLIGHT_DELAY_SAMPLES if real else 0
-    state = lockstep.new_loop(x0, delay_samples)
+    state = lockstep.new_loop(x0, delay_samples, state_delay_samples)
     law_every = 1 if control_rate_hz is None else max(1, round(1.0 / (control_rate_hz * dt)))
     trace = lockstep.new_trace(steps, mission.n)
     chunk = max(1, round(CHUNK_S / dt))
     draw = _disturbances(mission, real, wind_mps2, seed, law_every * dt)
+    delivered = _deliveries(mission.n, edge_loss, seed)
     done = 0
     diverged_at = None
     while done < steps:
@@ -189,7 +197,17 @@ def run(
             links = link_schedule[min(done // chunk, len(link_schedule) - 1)]
             setup = setup._replace(links=np.ascontiguousarray(links, dtype=np.float64))
         state = lockstep.run_steps(
-            setup, loop, af, state, done, count, dt, law_every, draw(samples), trace
+            setup,
+            loop,
+            af,
+            state,
+            done,
+            count,
+            dt,
+            law_every,
+            draw(samples),
+            trace,
+            delivered(samples),
         )
         x = state.x
         done += count
@@ -213,6 +231,15 @@ def run(
         conditions,
         wind_mps2,
     )
+
+
+def _deliveries(n: int, loss: float, seed: int) -> Callable[[int], np.ndarray]:
+    """A source of the next ``count`` law samples' delivered edges, (count, N, N) 0/1, each
+    edge kept with probability 1 - ``loss`` (empty when nothing is lost)."""
+    if loss <= 0.0:
+        return lambda count: np.zeros((0, n, n))
+    rng = np.random.default_rng([seed, LOSS_STREAM])
+    return lambda count: (rng.random((count, n, n)) >= loss).astype(np.float64)
 
 
 def _disturbances(

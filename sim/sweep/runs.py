@@ -2,17 +2,24 @@
 (:func:`sim.study.runner.run`, the compiled lockstep core) and its reduction to metrics; batches
 of runs as a Dask worker executes them.
 
-Switching topology: each declared edge is a two-state Markov chain stepped at every chunk of
-the runner (CHUNK_S = 1 s): a live edge drops with probability 1 - exp(-edge_drop_per_s),
-a dropped one returns with 1 - exp(-edge_return_per_s); seeded by the run's seed on a stream
-of its own. The spanning-tree condition (Section 2.1) is checked on the graph the law sees
-(declared and live edges, in range) every UPTIME_STEP_S of the run.
+The edge set: the mission's, or (``graph_p``) a seeded Erdos-Renyi directed graph, each
+ordered pair j -> i an edge with probability graph_p, drawn once per run. Switching topology, on
+those edges, at every chunk of the runner (CHUNK_S = 1 s): each edge a two-state Markov chain
+(a live edge drops with probability 1 - exp(-edge_drop_per_s), a dropped one returns with
+1 - exp(-edge_return_per_s)), and/or periodic (down for edge_down_s of every edge_period_s from
+a random phase of its own, at chunk resolution); an edge is live when both say so. Per-edge
+packet loss (``edge_loss``) acts at every law sample (sim.study.runner). Each draw has a stream
+of its own, seeded by the run's seed. The spanning-tree condition (Section 2.1) is checked on
+the graph the switching leaves (declared and live edges, in range; a lost packet is not a
+switch) every UPTIME_STEP_S of the run.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import math
+import tomllib
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,12 +27,14 @@ import numpy as np
 
 from gcs.core import metrics, topology
 from gcs.core.formation import setup_from_mission
-from gcs.core.mission import LAWS, Mission, parse_mission
+from gcs.core.mission import LAWS, Mission, MissionError, parse_mission
 from sim.study import runner
 from sim.sweep.spec import AXIS_NAMES, AxisValue, Bar, RunSpec
 
 UPTIME_STEP_S = 0.01
 SWITCHING_STREAM = 13  # the switching schedule's generator: default_rng([seed, this])
+PERIODIC_STREAM = 23  # the periodic schedule's phases
+GRAPH_STREAM = 19  # the random graph's edges
 _ESTIMATOR_SIGMAS = (
     "position_sigma_m",
     "velocity_sigma_mps",
@@ -73,11 +82,15 @@ class Prepared:
     seed: int
     delay_samples: int | None
     link_schedule: np.ndarray | None
+    edge_loss: float
+    state_delay_samples: int
 
 
 # The axes that change the mission itself (the others are options of the study's run).
 MISSION_AXES = (
     "mission",
+    "shape",
+    "n",
     "law",
     "adjacency",
     "eta",
@@ -92,7 +105,11 @@ MISSION_AXES = (
 def mission_of(base: Base, axes: dict[str, AxisValue], source: str) -> Mission:
     """The base mission with a run's axis values in it, validated (MissionError naming
     ``source`` and the mission key when a value takes it out of the schema's bounds)."""
-    data = copy.deepcopy(base.missions[str(axes["mission"] or base.mission)])
+    if axes["shape"] is not None:
+        n = None if axes["n"] is None else int(axes["n"])
+        data = copy.deepcopy(_generated(str(axes["shape"]), n, source))
+    else:
+        data = copy.deepcopy(base.missions[str(axes["mission"] or base.mission)])
     _set(data, "run", "duration_s", base.duration_s)
     _set(data, "run", "step_s", base.step_s)
     _set(data, "control", "law", axes["law"])
@@ -108,6 +125,27 @@ def mission_of(base: Base, axes: dict[str, AxisValue], source: str) -> Mission:
         for key in _ESTIMATOR_SIGMAS:
             estimator[key] = np.multiply(estimator[key], float(axes["estimator_scale"])).tolist()
     return parse_mission(data, source)
+
+
+def _generated(shape: str, n: int | None, source: str) -> dict[str, Any]:
+    """``python -m gcs mission new SHAPE --n N``'s mission, decoded (MissionError naming
+    ``source`` when the shape does not take that N)."""
+    # The generator is the ground station's tool (gcs.mission_tool), a layer above this one
+    # (tests/test_layers.py): imported only by sweeps that generate.
+    from gcs import mission_tool
+
+    try:
+        return _generated_data(shape, n)
+    except mission_tool.Refused as exc:  # "--n: ...": the option is the axis here
+        raise MissionError(f"{source}: {str(exc).removeprefix('--')}") from None
+
+
+@functools.lru_cache(maxsize=64)
+def _generated_data(shape: str, n: int | None) -> dict[str, Any]:
+    """Once per worker and shape."""
+    from gcs import mission_tool
+
+    return tomllib.loads(mission_tool.generate(shape, n))
 
 
 def check(base: Base, specs: list[RunSpec], source: str) -> None:
@@ -130,21 +168,63 @@ def prepare(base: Base, spec: RunSpec) -> Prepared:
     mission = mission_of(base, ax, f"run {spec.run_id}")
     conditions: runner.Conditions = "px4" if ax["conditions"] == "px4" else "paper"
     rate = None if ax["control_rate_hz"] is None else float(ax["control_rate_hz"])
-    delay = None
-    if ax["delay_s"] is not None:
-        hz = rate or (runner.FLIGHT_CONTROL_RATE_HZ if conditions == "px4" else None)
-        dt = mission.run.step_s
-        law_every = 1 if hz is None else max(1, round(1.0 / (hz * dt)))  # as the runner samples
-        delay = round(float(ax["delay_s"]) / (law_every * dt))
-    schedule = None
+    hz = rate or (runner.FLIGHT_CONTROL_RATE_HZ if conditions == "px4" else None)
+    law_every = 1 if hz is None else max(1, round(1.0 / (hz * mission.run.step_s)))
+    sample_s = law_every * mission.run.step_s  # as the runner samples
+    delay = None if ax["delay_s"] is None else round(float(ax["delay_s"]) / sample_s)
+    state_delay = 0 if ax["state_delay_s"] is None else round(float(ax["state_delay_s"]) / sample_s)
+    wind = 0.0 if ax["wind_mps2"] is None else float(ax["wind_mps2"])
+    loss = 0.0 if ax["edge_loss"] is None else float(ax["edge_loss"])
+    schedule = schedule_of(mission, spec)
+    return Prepared(mission, conditions, rate, wind, spec.seed, delay, schedule, loss, state_delay)
+
+
+def schedule_of(mission: Mission, spec: RunSpec) -> np.ndarray | None:
+    """(chunks, N, N) the declared edges live in each chunk of CHUNK_S (the random graph's, or
+    the mission's, switched), or None: the mission's edges throughout."""
+    ax, seed = spec.axes, spec.seed
+    links = mission.links()
+    if ax["graph_p"] is not None:
+        links = random_links(
+            mission.n, float(ax["graph_p"]), np.random.default_rng([seed, GRAPH_STREAM])
+        )
+    chunks = math.ceil(mission.duration_s / runner.CHUNK_S) + 1
+    live = np.ones((chunks, *links.shape))
     if ax["edge_drop_per_s"]:
         returns = 1.0 if ax["edge_return_per_s"] is None else float(ax["edge_return_per_s"])
-        chunks = math.ceil(mission.duration_s / runner.CHUNK_S) + 1
-        rng = np.random.default_rng([spec.seed, SWITCHING_STREAM])
+        rng = np.random.default_rng([seed, SWITCHING_STREAM])
         drop = float(ax["edge_drop_per_s"])
-        schedule = markov_schedule(mission.links(), drop, returns, chunks, runner.CHUNK_S, rng)
-    wind = 0.0 if ax["wind_mps2"] is None else float(ax["wind_mps2"])
-    return Prepared(mission, conditions, rate, wind, spec.seed, delay, schedule)
+        live *= markov_schedule(links, drop, returns, chunks, runner.CHUNK_S, rng)
+    if ax["edge_period_s"] is not None and ax["edge_down_s"] is not None:
+        rng = np.random.default_rng([seed, PERIODIC_STREAM])
+        period, down = float(ax["edge_period_s"]), float(ax["edge_down_s"])
+        live *= periodic_schedule(links, period, down, chunks, runner.CHUNK_S, rng)
+    if ax["graph_p"] is None and bool(np.all(live == 1.0)):
+        return None
+    return live * links
+
+
+def random_links(n: int, p: float, rng: np.random.Generator) -> np.ndarray:
+    """(N, N) 0/1: each ordered pair j -> i (i != j) an edge with probability ``p``."""
+    links = (rng.random((n, n)) < p).astype(np.float64)
+    np.fill_diagonal(links, 0.0)
+    return links
+
+
+def periodic_schedule(
+    links: np.ndarray,
+    period_s: float,
+    down_s: float,
+    chunks: int,
+    chunk_s: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """(chunks, N, N): each declared edge down for ``down_s`` of every ``period_s``, from a
+    phase of its own drawn uniformly in [0, period), as seen at the start of each chunk."""
+    phase = rng.uniform(0.0, period_s, links.shape)
+    t = np.arange(chunks)[:, None, None] * chunk_s
+    up = np.mod(t + phase, period_s) >= down_s
+    return (up & (links > 0)).astype(np.float64)
 
 
 def _set(data: dict[str, Any], section: str, key: str, value: Any) -> None:
@@ -187,6 +267,8 @@ def execute(base: Base, spec: RunSpec) -> dict[str, Any]:
         p.seed,
         p.delay_samples,
         p.link_schedule,
+        p.edge_loss,
+        p.state_delay_samples,
     )
     row: dict[str, Any] = {"run_id": spec.run_id, "seed": spec.seed}
     row.update({name: spec.axes[name] for name in AXIS_NAMES})
@@ -209,7 +291,8 @@ def warm_up(base: Base) -> None:
         for conditions in runner.CONDITIONS:
             axes: dict[str, Any] = {a: None for a in AXIS_NAMES}
             axes.update(law=law, conditions=conditions, wind_mps2=0.5, delay_s=0.02)
-            axes.update(edge_drop_per_s=1.0)
+            axes.update(state_delay_s=0.02)
+            axes.update(edge_drop_per_s=1.0, edge_loss=0.1)
             execute(short, RunSpec("warm-up", 0, axes))
 
 

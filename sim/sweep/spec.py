@@ -30,7 +30,8 @@ from pydantic import (
     model_validator,
 )
 
-from gcs.core.mission import KeyFault, LawName, validation_faults
+from gcs.core.mission import MAX_VEHICLES, KeyFault, LawName, validation_faults
+from gcs.core.shapes import ShapeName
 from sim.study.runner import Conditions
 
 AxisValue = str | float | None
@@ -47,6 +48,9 @@ class _Strict(BaseModel):
 _Positive = Annotated[float, Field(gt=0, le=1e6)]
 _NonNegative = Annotated[float, Field(ge=0, le=1e6)]
 _Scale = Annotated[float, Field(gt=0, le=100)]
+_Probability = Annotated[float, Field(gt=0, le=1)]
+_Loss = Annotated[float, Field(ge=0, lt=1)]
+_Vehicles = Annotated[int, Field(ge=2, le=MAX_VEHICLES)]
 
 
 @dataclass(frozen=True)
@@ -62,21 +66,41 @@ class Axis:
 # Every axis, in the order runs are expanded and columns are written (docs/sweeps.md).
 AXES: tuple[Axis, ...] = (
     Axis("mission", str, False, "a mission in missions/ by name (tetrahedron) or a file path"),
+    Axis(
+        "shape",
+        ShapeName,
+        False,
+        "a generated mission in place of the mission: `python -m gcs mission new SHAPE`",
+    ),
+    Axis("n", _Vehicles, False, "the generated shape's vehicles (mission new's --n)"),
     Axis("law", LawName, False, "control.law: paper, literal or improved"),
     Axis("adjacency", Literal["constant", "weighted"], False, "graph.adjacency"),
     Axis("eta", _Positive, True, "graph.eta (Eq. 37)"),
     Axis("range_m", _Positive, True, "graph.range_m, R (m)"),
+    Axis(
+        "graph_p",
+        _Probability,
+        True,
+        "a seeded random directed graph in place of the edges: each ordered pair j -> i an edge "
+        "with this probability (Erdos-Renyi)",
+    ),
     Axis("k1_scale", _Scale, True, "control.k1 times this"),
     Axis("k2_scale", _Scale, True, "control.k2 times this"),
     Axis("conditions", Conditions, False, "the study's --conditions: paper or px4"),
     Axis("control_rate_hz", _Positive, True, "the law's rate (Hz); default: the conditions'"),
     Axis("delay_s", _NonNegative, True, "the law's output reaches the vehicles this late (s)"),
+    Axis("state_delay_s", _NonNegative, True, "the law sees the vehicles' states this late (s)"),
     Axis("wind_mps2", _NonNegative, True, "gust sigma per axis (m/s^2), the study's --wind"),
     Axis("drag_per_s", _NonNegative, True, "vehicle.drag_per_s (felt under conditions px4)"),
     Axis("estimator_scale", _NonNegative, True, "every [vehicle.estimator] sigma times this (px4)"),
     Axis("edge_drop_per_s", _NonNegative, True, "switching: rate at which a live edge drops (1/s)"),
     Axis("edge_return_per_s", _Positive, True, "switching: rate at which a dropped edge returns"),
+    Axis("edge_period_s", _Positive, True, "periodic switching: each edge's period (s)"),
+    Axis("edge_down_s", _NonNegative, True, "periodic switching: each edge's outage per period"),
+    Axis("edge_loss", _Loss, True, "per-edge packet loss: an edge misses a law sample with this p"),
 )
+# Axes that mean nothing without another: (axis, the one it needs).
+NEEDS = (("n", "shape"), ("edge_down_s", "edge_period_s"), ("edge_period_s", "edge_down_s"))
 AXIS_NAMES: tuple[str, ...] = tuple(a.name for a in AXES)
 
 
@@ -159,12 +183,18 @@ class Sweep(_Strict):
 
     @model_validator(mode="after")
     def _disjoint(self) -> Sweep:
+        given = _set(self.grid)
         if self.random is not None:
-            both = [name for name in _set(self.random) if name in _set(self.grid)]
+            both = [name for name in _set(self.random) if name in given]
             if both:
                 raise KeyFault(
                     f"random.{both[0]}", "expected each axis in [grid] or [random], got both"
                 )
+            given |= _set(self.random)
+        for axis, needed in NEEDS:
+            if axis in given and needed not in given:
+                table = "grid" if axis in _set(self.grid) else "random"
+                raise KeyFault(f"{table}.{axis}", f"expected an axis {needed} beside it")
         return self
 
     @property

@@ -194,6 +194,7 @@ def project_image(docker_env: dict[str, str], base_image: str) -> dict[str, str]
     return env
 
 
+@pytest.mark.flight
 @pytest.mark.timeout(3000)
 def test_compose_up_flies_the_tetrahedron(project_image: dict[str, str], tmp_path: Path) -> None:
     logs = tmp_path / "logs"

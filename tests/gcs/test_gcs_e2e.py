@@ -9,8 +9,10 @@ the emulator's control port. Every wait is a condition with a timeout.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import signal
+import socket
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -29,7 +31,10 @@ from e2e_harness import (
     station_for,
     until,
 )
+from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
+
+from gcs.mavlink import px4
 
 pytestmark = pytest.mark.slow
 
@@ -268,3 +273,75 @@ async def test_the_cube_demo_tells_its_flight_in_about_40_lines(tmp_path: Path) 
     assert (tmp_path / "mission.toml").read_text().startswith("# ")
     for name in ("flight-trajectories.png", "flight-errors.png", "flight-link.png"):
         assert (tmp_path / name).stat().st_size > 40_000, name
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_leaving_gives_every_vehicle_its_default_streams_back(
+    emulator: Callable[..., Any], tmp_path: Path
+) -> None:
+    """``--streams minimal`` turns HIGHRES_IMU (50 Hz in PX4's defaults) off on connection;
+    the station, stopped once every vehicle acknowledged its streams, sends interval 0 as it
+    leaves: asked from the station's own ports afterwards, each vehicle reports the default
+    period again (it would report -1, off, had nothing been restored)."""
+    mission = mission_of("tetrahedron")
+    emu = await emulator(mission, MISSIONS / "tetrahedron.toml")
+    station = station_for(mission, emu, tmp_path, "acceleration", streams="minimal")
+    flight = asyncio.create_task(station.run())
+    interval = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    await until(
+        lambda: all(
+            v.ack(interval) == px4.AckResult.ACCEPTED and not v.awaiting(interval)
+            for v in station.fleet.vehicles
+        ),
+        30.0,
+        "every vehicle's streams acknowledged",
+    )
+    flight.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await flight
+    highres = mavlink.MAVLINK_MSG_ID_HIGHRES_IMU
+    for i, sysid in enumerate(mission.sysids()):
+        reply = await ask_interval(emu.gcs_base + i, emu.vehicle_base + i, sysid, highres)
+        assert reply == round(1e6 / px4.DEFAULT_STREAM_RATES_HZ["HIGHRES_IMU"]), (sysid, reply)
+
+
+async def ask_interval(port: int, vehicle_port: int, sysid: int, msg_id: int) -> int:
+    """GET_MESSAGE_INTERVAL of ``msg_id`` from 127.0.0.1:``port``; the MESSAGE_INTERVAL's
+    interval_us (asked again every 0.5 s, for 10 s: UDP)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    # The station's socket closes once its reader task has let go of it, a loop turn later.
+    await until(lambda: _bound(sock, port), 5.0, f"port {port} free")
+    sock.setblocking(False)
+    codec = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    codec.robust_parsing = True
+    ask = mavlink.MAVLink_command_long_message(
+        sysid, 1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, 0, msg_id, 0, 0, 0, 0, 0, 0
+    ).pack(codec)
+    try:
+        async with asyncio.timeout(10.0):
+            while True:
+                sock.sendto(ask, ("127.0.0.1", vehicle_port))
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(0.5):
+                        return await _interval_reply(sock, codec, msg_id)
+    except TimeoutError:
+        raise AssertionError(f"no MESSAGE_INTERVAL from system {sysid} in 10 s") from None
+    finally:
+        sock.close()
+
+
+def _bound(sock: socket.socket, port: int) -> bool:
+    try:
+        sock.bind(("127.0.0.1", port))
+    except OSError:
+        return False
+    return True
+
+
+async def _interval_reply(sock: socket.socket, codec: mavlink.MAVLink, msg_id: int) -> int:
+    loop = asyncio.get_running_loop()
+    while True:
+        for msg in codec.parse_buffer(await loop.sock_recv(sock, 4096)) or []:
+            if msg.get_type() == "MESSAGE_INTERVAL" and msg.message_id == msg_id:
+                return int(msg.interval_us)

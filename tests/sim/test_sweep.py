@@ -21,7 +21,9 @@ pytest.importorskip("dask.distributed")
 pytest.importorskip("pyarrow")
 
 from gcs.bundled import missions_dir
+from gcs.core.mission import load_mission
 from sim.__main__ import main
+from sim.study import lockstep, runner
 from sim.sweep import cli, cluster, report, runs, store
 from sim.sweep.spec import expand, load_sweep, parse_sweep
 
@@ -70,8 +72,11 @@ def test_a_sweep_on_two_workers_gives_the_runs_in_process(client: Any, tmp_path:
         assert not wrong, (row["run_id"], wrong)
     # the axes the sweep varies reach the runs, and the switching drops edges
     assert {r["law"] for r in rows} == {"paper", "improved"}
-    uptimes = {r["edge_drop_per_s"]: r["spanning_tree_uptime"] for r in rows}
-    assert uptimes[0.0] == 1.0 and uptimes[0.5] < 1.0
+    uptimes: dict[float, list[float]] = {}
+    for r in rows:
+        uptimes.setdefault(r["edge_drop_per_s"], []).append(r["spanning_tree_uptime"])
+    assert min(uptimes[0.0]) == 1.0 and min(uptimes[0.5]) < 1.0, uptimes
+    assert {r["edge_loss"] for r in rows} == {0.0, 0.3}
     # and the report reads them: a table per law, the figures beside them
     assert main(["sweep-report", str(tmp_path), "--by", "law"]) == 0
     assert (tmp_path / "heatmap-conditions-law.png").is_file()
@@ -175,6 +180,17 @@ def _first_run() -> tuple[runs.Base, Any]:
             "less than or equal to 100",
         ),
         ('name = "x"\nmission = [\n', "not valid TOML", ""),
+        ('name = "x"\nmission = "cube"\n[grid]\nn = [6]\n', "grid.n", "an axis shape beside"),
+        (
+            'name = "x"\nmission = "cube"\n[grid]\nshape = ["ring", "tetrahedron"]\nn = [5]\n',
+            "the run with shape = tetrahedron, n = 5: n: a tetrahedron has 4 vehicles",
+            "got 5",
+        ),
+        (
+            'name = "x"\nmission = "cube"\n[random]\nsamples = 2\nedge_down_s = [1.0]\n',
+            "random.edge_down_s",
+            "an axis edge_period_s beside",
+        ),
     ],
 )
 def test_a_bad_sweep_file_gets_one_line(
@@ -255,9 +271,75 @@ def test_axis_values_reach_the_mission_and_the_run() -> None:
     axes.update(conditions="px4", delay_s=0.06, k2_scale=0.5, eta=2.0, estimator_scale=0.0)
     p = runs.prepare(base, runs.RunSpec("x", 0, axes))
     assert p.delay_samples == 3  # 60 ms at the 50 Hz of px4 conditions
+    assert p.state_delay_samples == 0
+    later = runs.prepare(base, runs.RunSpec("x", 0, {**axes, "state_delay_s": 0.1}))
+    assert later.state_delay_samples == 5 and later.delay_samples == 3
     assert p.mission.control.k2 == [1.0, 1.0, 1.0] and p.mission.graph.eta == 2.0
     assert p.mission.run.duration_s == 3.0 and p.link_schedule is None
     # the estimate's errors scaled to nothing, or left as the mission has them
     quiet = runs.execute(base, runs.RunSpec("x", 0, axes))
     noisy = runs.execute(base, runs.RunSpec("x", 0, {**axes, "estimator_scale": None}))
     assert quiet["rmse_m"] != noisy["rmse_m"]
+
+
+def test_a_generated_shape_and_a_random_graph_reach_the_run() -> None:
+    """``shape`` and ``n`` fly `mission new`'s mission; ``graph_p`` replaces its edges by a
+    seeded random directed graph, held for the whole run, the same for the same seed."""
+    sweep = load_sweep(CI_SWEEP)
+    base = cli.base_of(sweep, CI_SWEEP, missions_dir())
+    axes: dict[str, Any] = {a: None for a in runs.AXIS_NAMES}
+    axes.update(shape="ring", n=6, graph_p=0.4)
+    p = [runs.prepare(base, runs.RunSpec("x", seed, axes)) for seed in (1, 1, 2)]
+    assert p[0].mission.n == 6 and p[0].mission.run.duration_s == 3.0
+    schedule = p[0].link_schedule
+    assert schedule is not None and schedule.shape[1:] == (6, 6)
+    assert (schedule == schedule[0]).all() and not np.diag(schedule[0]).any()
+    assert 0 < schedule[0].sum() < 30
+    assert p[1].link_schedule is not None and np.array_equal(schedule, p[1].link_schedule)
+    assert p[2].link_schedule is not None and not np.array_equal(schedule, p[2].link_schedule)
+    row = runs.execute(base, runs.RunSpec("x", 1, axes))
+    assert len(row["rmse_m"]) == 6 and 0.0 <= row["spanning_tree_uptime"] <= 1.0
+
+
+def test_the_periodic_schedule_takes_each_edge_down_its_share_of_every_period() -> None:
+    links = np.ones((5, 5)) - np.eye(5)
+    rngs = [np.random.default_rng(3) for _ in "ab"]
+    draw = [runs.periodic_schedule(links, 4.0, 1.0, 400, 1.0, rng) for rng in rngs]
+    assert np.array_equal(draw[0], draw[1]) and not draw[0][:, np.eye(5, dtype=bool)].any()
+    down = 1.0 - draw[0].sum(axis=0)[links > 0] / 400  # per edge: 1 chunk of every 4
+    assert np.allclose(down, 0.25)
+    assert len({tuple(draw[0][:4, i, j]) for i, j in zip(*np.nonzero(links), strict=True)}) > 1
+
+
+def test_per_edge_loss_takes_edges_out_of_the_law_samples_it_hits() -> None:
+    """No loss flies as the run without it; some loss changes the run, the same way for the
+    same seed; the edges of a lost sample are out of the graph, so with every edge lost the
+    vehicles fly on their own tracking terms."""
+    mission = load_mission(ROOT / "missions" / "tetrahedron.toml")
+    mission = mission.model_copy(update={"run": mission.run.model_copy(update={"duration_s": 2.0})})
+    plain = runner.run(mission, seed=4).trace.p
+    assert np.array_equal(runner.run(mission, seed=4, edge_loss=0.0).trace.p, plain)
+    lossy = [runner.run(mission, seed=4, edge_loss=0.5).trace.p for _ in "ab"]
+    assert np.array_equal(lossy[0], lossy[1]) and not np.array_equal(lossy[0], plain)
+    alone = runner.run(mission, seed=4, edge_loss=0.999999).trace.p
+    unlinked = mission.model_copy(update={"graph": mission.graph.model_copy(update={"edges": []})})
+    assert np.allclose(alone, runner.run(unlinked, seed=4).trace.p, atol=1e-9)
+
+
+def test_a_delay_line_gives_what_went_in_its_depth_pushes_ago() -> None:
+    pipe = np.zeros((3, 1))
+    out = [lockstep._through(pipe, np.array([v]), v == 1.0)[0] for v in (1.0, 2.0, 3.0, 4.0)]
+    assert out == [1.0, 1.0, 1.0, 2.0]  # at rest on the first value, then two pushes late
+
+
+def test_a_state_delay_is_felt_and_grows_the_error() -> None:
+    """The law seeing states late: the same as no delay at 0, worse the later."""
+    mission = load_mission(ROOT / "missions" / "tetrahedron.toml")
+    mission = mission.model_copy(update={"run": mission.run.model_copy(update={"duration_s": 6.0})})
+    runs_at = {
+        d: runner.run(mission, conditions="px4", seed=2, state_delay_samples=d) for d in (0, 5)
+    }
+    plain = runner.run(mission, conditions="px4", seed=2)
+    assert np.array_equal(runs_at[0].trace.p, plain.trace.p)
+    rmse = {d: float(np.sqrt(np.mean(r.seen_err[-1000:] ** 2))) for d, r in runs_at.items()}
+    assert rmse[5] > 1.2 * rmse[0], rmse
