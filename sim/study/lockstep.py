@@ -4,15 +4,12 @@ lockstep at one fixed step (the study's runs; no I/O, no clock).
 Each step at time t_k: the position law, its observers and the graph from the reported states
 (gcs.core.formation; sampled every ``law_every`` steps and held in between, as a ground station
 does), the reference of the desired angles (sim.model.reference), the attitude inputs
-(sim.model.attitude),
-the rotors' thrust lag, then one RK4 step of the model with all inputs held (sim.model.dynamics).
-What
-the law sees is the truth plus the estimate errors of :mod:`sim.model.disturbances`, and the model
-feels
-gusts, when :func:`sim.study.runner.run` draws them (the study's ``--conditions px4``); the
-airframe's
-drag is in Eq. 4's rows. The compiled :func:`run_steps` runs a chunk of steps so a caller can show
-progress between chunks at no cost to the loop.
+(sim.model.attitude), the rotors' thrust lag, then one RK4 step of the model with all inputs
+held (sim.model.dynamics). What the law sees is the truth plus the estimate errors of
+:mod:`sim.model.disturbances`, and the model feels gusts, when :func:`sim.study.runner.run`
+draws them (the study's ``--conditions px4``); the airframe's drag is in Eq. 4's rows. The
+compiled :func:`run_steps` runs a chunk of steps so a caller can show progress between chunks
+at no cost to the loop.
 """
 
 from __future__ import annotations
