@@ -254,11 +254,9 @@ class Station:
         or asked on a slow link before its heartbeat), once, without waiting for the ACKs: the
         GCS is leaving and the rates are a courtesy to the next client, never a safety matter."""
         for vehicle in self.fleet.vehicles:
-            route = self.routes.get(vehicle.sysid)
-            if route is not None:
-                link, addr = route
-                for msg in vehicle.stream_restores():
-                    link.send(msg, addr)
+            for msg in vehicle.stream_restores():
+                vehicle.send(msg)
+            self._flush_vehicle(vehicle)
 
     def _heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(

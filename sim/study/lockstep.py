@@ -99,7 +99,8 @@ def new_loop(x: np.ndarray, delay_samples: int = 0, state_delay_samples: int = 0
 @jit
 def _through(pipe: np.ndarray, value: np.ndarray, first: bool) -> np.ndarray:
     """Push ``value`` into a delay line ``pipe`` (D + 1, ...) and give what leaves it: the value
-    pushed D pushes ago (on the ``first`` push the line fills with it: at rest before t = 0)."""
+    pushed D pushes ago (on the ``first`` push the line fills with it: at rest before t = 0), as
+    a view into the line, good until the next push."""
     depth = pipe.shape[0]
     for d in range(depth - 1):
         pipe[d] = pipe[d + 1]
@@ -107,7 +108,7 @@ def _through(pipe: np.ndarray, value: np.ndarray, first: bool) -> np.ndarray:
     if first:
         for d in range(depth - 1):
             pipe[d] = value
-    return pipe[0].copy()
+    return pipe[0]
 
 
 @jit

@@ -107,7 +107,10 @@ def mission_of(base: Base, axes: dict[str, AxisValue], source: str) -> Mission:
     ``source`` and the mission key when a value takes it out of the schema's bounds)."""
     if axes["shape"] is not None:
         n = None if axes["n"] is None else int(axes["n"])
-        data = copy.deepcopy(_generated(str(axes["shape"]), n, source))
+        try:
+            data = copy.deepcopy(_generated(str(axes["shape"]), n))
+        except MissionError as exc:
+            raise MissionError(f"{source}: {exc}") from None
     else:
         data = copy.deepcopy(base.missions[str(axes["mission"] or base.mission)])
     _set(data, "run", "duration_s", base.duration_s)
@@ -127,25 +130,18 @@ def mission_of(base: Base, axes: dict[str, AxisValue], source: str) -> Mission:
     return parse_mission(data, source)
 
 
-def _generated(shape: str, n: int | None, source: str) -> dict[str, Any]:
-    """``python -m gcs mission new SHAPE --n N``'s mission, decoded (MissionError naming
-    ``source`` when the shape does not take that N)."""
+@functools.lru_cache(maxsize=64)
+def _generated(shape: str, n: int | None) -> dict[str, Any]:
+    """``python -m gcs mission new SHAPE --n N``'s mission, decoded, once per worker and shape
+    (MissionError, naming the axis, when the shape does not take that N)."""
     # The generator is the ground station's tool (gcs.mission_tool), a layer above this one
     # (tests/test_layers.py): imported only by sweeps that generate.
     from gcs import mission_tool
 
     try:
-        return _generated_data(shape, n)
+        return tomllib.loads(mission_tool.generate(shape, n))
     except mission_tool.Refused as exc:  # "--n: ...": the option is the axis here
-        raise MissionError(f"{source}: {str(exc).removeprefix('--')}") from None
-
-
-@functools.lru_cache(maxsize=64)
-def _generated_data(shape: str, n: int | None) -> dict[str, Any]:
-    """Once per worker and shape."""
-    from gcs import mission_tool
-
-    return tomllib.loads(mission_tool.generate(shape, n))
+        raise MissionError(str(exc).removeprefix("--")) from None
 
 
 def check(base: Base, specs: list[RunSpec], source: str) -> None:
@@ -183,6 +179,10 @@ def schedule_of(mission: Mission, spec: RunSpec) -> np.ndarray | None:
     """(chunks, N, N) the declared edges live in each chunk of CHUNK_S (the random graph's, or
     the mission's, switched), or None: the mission's edges throughout."""
     ax, seed = spec.axes, spec.seed
+    period, down = ax["edge_period_s"], ax["edge_down_s"]
+    periodic = period is not None and down is not None
+    if ax["graph_p"] is None and not ax["edge_drop_per_s"] and not periodic:
+        return None
     links = mission.links()
     if ax["graph_p"] is not None:
         links = random_links(
@@ -195,12 +195,9 @@ def schedule_of(mission: Mission, spec: RunSpec) -> np.ndarray | None:
         rng = np.random.default_rng([seed, SWITCHING_STREAM])
         drop = float(ax["edge_drop_per_s"])
         live *= markov_schedule(links, drop, returns, chunks, runner.CHUNK_S, rng)
-    if ax["edge_period_s"] is not None and ax["edge_down_s"] is not None:
+    if period is not None and down is not None:
         rng = np.random.default_rng([seed, PERIODIC_STREAM])
-        period, down = float(ax["edge_period_s"]), float(ax["edge_down_s"])
-        live *= periodic_schedule(links, period, down, chunks, runner.CHUNK_S, rng)
-    if ax["graph_p"] is None and bool(np.all(live == 1.0)):
-        return None
+        live *= periodic_schedule(links, float(period), float(down), chunks, runner.CHUNK_S, rng)
     return live * links
 
 
