@@ -63,6 +63,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import io
 import json
 import math
 import os
@@ -76,6 +77,7 @@ from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
+from rich.console import Console
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -88,6 +90,7 @@ from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr, PeerCodec  
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
+from gcs.station import Options, Station  # noqa: E402
 from gcs.vehicle import HANDLED_IDS, Vehicle  # noqa: E402
 
 RATE_HZ = 50.0
@@ -127,13 +130,18 @@ def ring_mission(n: int) -> Mission:
 def flying_sequence(mission: Mission) -> Sequence:
     """A sequence already in the formation phase with every vehicle commanded."""
     fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
-    fleet.place(use_geodetic=False)
     seq = Sequence.for_mission(mission.with_duration(80.0), fleet)  # the study caps 254 at 88 s
+    enter_formation(seq)
+    return seq
+
+
+def enter_formation(seq: Sequence) -> None:
+    """Put ``seq`` in the formation phase, every vehicle settled and commanded."""
+    seq.fleet.place(use_geodetic=False)
     seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
-    for vehicle in fleet.vehicles:
+    for vehicle in seq.fleet.vehicles:
         settle(vehicle)
         vehicle.commanded = True
-    return seq
 
 
 def settle(vehicle: Vehicle) -> None:
@@ -345,6 +353,7 @@ def emit(n: int, port: int, seconds: float, streams: str) -> None:
         stop = True
 
     signal.signal(signal.SIGTERM, on_term)
+    print("ready", flush=True)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.connect(("127.0.0.1", port))
     send = s.send
@@ -400,59 +409,64 @@ def free_port() -> int:
 
 
 async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
-    """Arrival -> setpoint-sent latency (ms), GCS CPU (% of one core) and the share of the
-    emitted messages decoded, at 50 Hz."""
-    mission = ring_mission(n)
-    seq = flying_sequence(mission)
+    """The station itself (gcs.station.Station, as ``gcs fly`` runs it) in the formation phase:
+    arrival -> setpoint-sent latency (ms), its CPU (% of one core), the share of the emitted
+    messages it decoded and the ticks it skipped, at 50 Hz."""
+    proc = start_emitter(n, port := free_port(), seconds + 30.0, streams)
+    loop = asyncio.get_running_loop()
+    assert proc.stdout is not None
+    await loop.run_in_executor(None, proc.stdout.readline)  # "ready": its imports are done
+    station = Station(
+        ring_mission(n).with_duration(80.0),  # the study caps 254 at 88 s
+        Options(urls=[f"udpin://127.0.0.1:{port}"], live=False),
+        Console(file=io.StringIO()),
+    )
+    enter_formation(station.sequence)
     arrived: dict[int, float] = {}
     lat_ms: list[float] = []
-    t_start = time.monotonic()
+    on_state, flush = station._on_state, station._flush
 
-    def on_message(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
-        vehicle = seq.fleet.by_sysid.get(msg.get_srcSystem())
-        if vehicle is not None:
-            now = time.monotonic()
-            vehicle.handle(msg, now - t_start)
-            if msg.get_type() == "LOCAL_POSITION_NED":
-                arrived[vehicle.sysid] = now
+    def timed_state(
+        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
+    ) -> None:
+        on_state(link, msgid, sysid, compid, values, addr)
+        if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            arrived[sysid] = time.monotonic()
 
-    port = free_port()
-    link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), on_message, wanted=HANDLED_IDS).open()
-    proc = start_emitter(n, port, seconds + 30.0, streams)
-    deadline = time.monotonic() + 30.0  # the emitter's imports take a second or two
-    while time.monotonic() < deadline and any(v.last_heard is None for v in seq.fleet.vehicles):
-        await asyncio.sleep(0.05)
-    # A warm-up second of ticks (the connection's commands, the first real states), then measure.
-    wall0, k, missed = time.monotonic(), 0, 0
-    cpu0 = rx0 = start = math.nan
-    while (elapsed := time.monotonic() - wall0) < WARM_UP_S + seconds:
-        if k == int(WARM_UP_S * RATE_HZ):
-            cpu0, rx0, start, missed = time.process_time(), link.received, elapsed, 0
-            lat_ms.clear()
-        k += 1
-        late = time.monotonic() - (wall0 + k / RATE_HZ)
-        missed += late >= 1.0 / RATE_HZ  # started a whole period after its deadline
-        await asyncio.sleep(max(0.0, -late))
-        seq.tick(time.monotonic() - t_start)
-        for vehicle in seq.fleet.vehicles:
-            for msg in vehicle.drain()[0]:
-                link.send(msg, addr=("127.0.0.1", 9))  # discard port: we time the send only
-            t_sent = time.monotonic()
-            t_arr = arrived.pop(vehicle.sysid, None)
-            if t_arr is not None:
-                lat_ms.append((t_sent - t_arr) * 1e3)
-    wall = time.monotonic() - wall0 - start
+    def timed_flush() -> None:
+        flush()
+        t_sent = time.monotonic()  # every commanded vehicle got its setpoint in this flush
+        lat_ms.extend((t_sent - t) * 1e3 for t in arrived.values())
+        arrived.clear()
+
+    station._on_state, station._flush = timed_state, timed_flush  # type: ignore[method-assign]
+    flight = asyncio.create_task(station.run())
+    fleet = station.fleet
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and len(fleet.paths) < n and not flight.done():
+        await asyncio.sleep(0.05)  # every vehicle's first heartbeat pins it
+    await asyncio.sleep(WARM_UP_S)  # its stream requests, the first states
+    link = station.links[0]
+    lat_ms.clear()
+    cpu0, rx0, missed0, t0 = time.process_time(), link.received, station.overruns, time.monotonic()
+    ticks0 = len(station.recorder.jitter_ms)
+    await asyncio.sleep(seconds)
+    wall = time.monotonic() - t0
     cpu = (time.process_time() - cpu0) / wall
     rx = (link.received - rx0) / wall
+    ticks = len(station.recorder.jitter_ms) - ticks0
+    missed, jitter = station.overruns - missed0, station.recorder.jitter_ms[ticks0:]
+    station._stop.set()
+    await asyncio.wait_for(flight, 10.0)
     emitter = stop_emitter(proc)
-    link.close()
     return {
         "lat_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else math.nan,
         "lat_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms else math.nan,
         "cpu_pct": 100.0 * cpu,
         "cpu_pct_per_vehicle": 100.0 * cpu / n,
         "gcs_rx_ratio": rx / messages_per_s(n, streams),
-        "ticks_missed_pct": 100.0 * missed / max(1, k - int(WARM_UP_S * RATE_HZ)),
+        "ticks_missed_pct": 100.0 * missed / max(1, ticks + missed),
+        "tick_jitter_p99_ms": float(np.percentile(jitter, 99)) if jitter else math.nan,
         **emitter,
     }
 
@@ -553,6 +567,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         **{key: lat[key] for key in ("lat_p50_ms", "lat_p99_ms", "cpu_pct", "gcs_rx_ratio")},
         "cpu_pct_per_vehicle": lat["cpu_pct_per_vehicle"],
         "ticks_missed_pct": lat["ticks_missed_pct"],
+        "tick_jitter_p99_ms": lat["tick_jitter_p99_ms"],
         "emitter_rate_ratio": lat["emitter_rate_ratio"],
         "emitter_cpu_pct": lat["emitter_cpu_pct"],
         "mavsdk_cpu_pct": None,
@@ -587,6 +602,7 @@ COLUMNS = (
     ("tick us", "tick_us", ".0f", ""),
     ("lat p50 ms", "lat_p50_ms", ".2f", ""),
     ("lat p99 ms", "lat_p99_ms", ".2f", ""),
+    ("jitter p99 ms", "tick_jitter_p99_ms", ".1f", ""),
     ("CPU %", "cpu_pct", ".1f", ""),
     ("rx", "gcs_rx_ratio", ".2f", ""),
     ("emitter", "emitter_rate_ratio", ".2f", ""),

@@ -9,9 +9,12 @@ keeps sending too.
 Reading is batched: one wake-up of the event loop drains every datagram the socket holds
 (up to :data:`BATCH`), where asyncio's datagram transport takes one per loop iteration. A
 swarm's states arrive in bursts, 500 datagrams per 20 ms period at 254 vehicles; a loop
-iteration per datagram was a fifth of the station's CPU. The reader awaits the first datagram
-of a burst with ``loop.sock_recvfrom``, which every asyncio loop has (the Windows proactor too),
-then reads the rest without waiting.
+iteration per datagram was a fifth of the station's CPU. The socket is watched with
+``loop.add_reader`` for as long as it is open: one readiness callback per wake-up, where
+``loop.sock_recvfrom`` re-registered the descriptor and woke a task for every burst (about
+40 us each, most of the station's CPU at 8 vehicles, whose bursts are one vehicle's two
+states). A loop without readiness callbacks (the Windows proactor) gets the
+``sock_recvfrom`` reader instead.
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ class DatagramSocket:
         self.connected = connected
         self.errors = 0  # ICMP errors reported (nobody listening at a destination)
         self.wakeups = 0  # reads that found datagrams: datagrams / wakeups is the batch size
-        self._reader: asyncio.Task[None] | None = None
+        self._reader: asyncio.Task[None] | None = None  # without add_reader (proactor)
+        self._loop: asyncio.AbstractEventLoop | None = None  # watching the socket (add_reader)
 
     @classmethod
     async def open(
@@ -79,7 +83,11 @@ class DatagramSocket:
             sock.close()
             raise
         self = cls(sock, on_datagram, remote is not None, on_batch)
-        self._reader = loop.create_task(self._read(sock), name=f"udp {sock.getsockname()}")
+        try:
+            loop.add_reader(sock.fileno(), self._readable, sock)
+            self._loop = loop
+        except NotImplementedError:
+            self._reader = loop.create_task(self._read(sock), name=f"udp {sock.getsockname()}")
         return self
 
     @property
@@ -87,6 +95,14 @@ class DatagramSocket:
         """The bound local port (useful after binding port 0)."""
         assert self.sock is not None, "port of a socket not open"
         return int(self.sock.getsockname()[1])
+
+    def _readable(self, sock: socket.socket) -> None:
+        """The socket holds datagrams: up to BATCH of them, then the loop's other callbacks
+        (the control tick) run before the next wake-up takes the rest."""
+        batch = self._drain(sock, [])
+        if batch:
+            self.wakeups += 1
+            self._deliver(batch)
 
     async def _read(self, sock: socket.socket) -> None:
         loop = asyncio.get_running_loop()
@@ -97,19 +113,26 @@ class DatagramSocket:
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
                 continue
             self.wakeups += 1
-            batch = [(data, (addr[0], addr[1]))]
-            while len(batch) < BATCH:
-                try:
-                    data, addr = sock.recvfrom(MAX_DATAGRAM)
-                except BlockingIOError:
-                    break
-                except (ConnectionRefusedError, ConnectionResetError):
-                    self.errors += 1
-                    continue
-                batch.append((data, (addr[0], addr[1])))
+            batch = self._drain(sock, [(data, (addr[0], addr[1]))])
             self._deliver(batch)
             if len(batch) == BATCH:
                 await asyncio.sleep(0)  # a full batch: let the control tick run first
+
+    def _drain(
+        self, sock: socket.socket, batch: list[tuple[bytes, Addr]]
+    ) -> list[tuple[bytes, Addr]]:
+        """``batch`` and what the socket holds, without waiting, up to BATCH datagrams."""
+        recvfrom = sock.recvfrom
+        while len(batch) < BATCH:
+            try:
+                data, addr = recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                break
+            except (ConnectionRefusedError, ConnectionResetError):
+                self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
+                continue
+            batch.append((data, (addr[0], addr[1])))
+        return batch
 
     def _deliver(self, batch: list[tuple[bytes, Addr]]) -> None:
         if self.on_batch is not None:
@@ -150,8 +173,11 @@ class DatagramSocket:
     def close(self) -> None:
         sock, self.sock = self.sock, None
         reader, self._reader = self._reader, None
+        loop, self._loop = self._loop, None
         if sock is None:
             return
+        if loop is not None and not loop.is_closed():
+            loop.remove_reader(sock.fileno())  # the loop forgets the descriptor before it closes
         if reader is None or reader.done():
             sock.close()
         else:
