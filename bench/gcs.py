@@ -35,7 +35,7 @@ Measured per (N, stream set):
    2 s schedule cycle (every stream's phase once), beside ``decode_pymavlink_us``, the same
    datagrams all through pymavlink (a link without a wanted set, as before); ``tick_us``, one
    control tick (fleet state, formation law, safety layer, one SET_POSITION_TARGET_LOCAL_NED
-   per vehicle encoded to MAVLink 2 bytes);
+   per vehicle framed as MAVLink 2 bytes by gcs.mavlink.packer, as the station frames them);
 2. **end-to-end latency** over real UDP on 127.0.0.1: an emitter process sends every vehicle's
    streams through one socket (vehicles told apart by system id, as behind a MAVLink router);
    the GCS runs its 50 Hz schedule on absolute deadlines, measured from a second after every
@@ -85,7 +85,7 @@ sys.path.insert(0, str(ROOT))
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.fleet import Fleet  # noqa: E402
-from gcs.mavlink import px4  # noqa: E402
+from gcs.mavlink import packer, px4  # noqa: E402
 from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr, PeerCodec  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
@@ -326,6 +326,13 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
             link.received_datagrams(burst)
         t2 = time.perf_counter()
         seq.tick(now)
+        for batch in seq.drain():  # framed as Link.send_batch frames them, without the sendto
+            packer.frames(
+                batch,
+                [codec.take_seq() for _ in range(len(batch))],
+                GCS_SYSTEM_ID,
+                GCS_COMPONENT_ID,
+            )
         for vehicle in seq.fleet.vehicles:
             for msg in vehicle.drain()[0]:
                 codec.encode(msg)

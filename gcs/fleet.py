@@ -23,6 +23,7 @@ import numpy as np
 
 from gcs import placement
 from gcs.core import frames
+from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr
 from gcs.vehicle import Streams, Vehicle
 
@@ -89,6 +90,7 @@ class Fleet:
         self.second_paths: set[Addr] = set()
         self.dropped: Counter[tuple[Addr, str]] = Counter()
         self.repinned: list[str] = []  # notices of vehicles pinned again, for the operator
+        self._params: tuple[int, dict[str, np.ndarray]] | None = None
 
     def _add(self, sysid: int, slot: int) -> Vehicle:
         vehicle = Vehicle(sysid, slot, **self._vehicle_kw)
@@ -140,6 +142,20 @@ class Fleet:
         self.offsets, self.placement = placement.origin_offsets(origins, self.initial_positions)
         return self.placement
 
+    def param_table(self) -> dict[str, np.ndarray]:
+        """Every px4.READ_PARAMS value per slot (N,), as each vehicle reported it (PX4's default
+        until then, and for an empty slot); built again only after a vehicle read one."""
+        read = sum(v.params_read for v in self.vehicles)
+        if self._params is None or self._params[0] != read:
+            table = {
+                name: np.array(
+                    [default if v is None else v.param(name) for v in self.slots], dtype=float
+                )
+                for name, (_, default) in ((n, px4.PARAM_DEFAULTS[n]) for n in px4.READ_PARAMS)
+            }
+            self._params = (read, table)
+        return self._params[1]
+
     def state(self, now: float) -> FleetState:
         """Positions, velocities, attitudes (3, N) in the shared ENU frame at time ``now``."""
         ned_p = np.full((3, self.n), np.nan)
@@ -147,17 +163,14 @@ class Fleet:
         att = np.full((3, self.n), np.nan)
         fresh = np.zeros(self.n, dtype=bool)
         sampled = np.full(self.n, np.nan)
-        for k, vehicle in enumerate(self.slots):
-            if vehicle is None or not vehicle.has_state():
-                continue
-            if vehicle.position_at is not None:
-                sampled[k] = vehicle.position_at
-            ned_p[:, k], ned_v[:, k], att[:, k] = (
-                vehicle.position_ned,
-                vehicle.velocity_ned,
-                vehicle.attitude_ned,
-            )
-            fresh[k] = not vehicle.stale
+        known = [v for v in self.slots if v is not None and v.has_state()]
+        if known:  # gathered by column lists: one numpy call per array, not one per vehicle
+            k = [v.slot for v in known]
+            ned_p[:, k] = np.array([v.position_ned for v in known]).T
+            ned_v[:, k] = np.array([v.velocity_ned for v in known]).T
+            att[:, k] = np.array([v.attitude_ned for v in known]).T
+            fresh[k] = [not v.stale for v in known]
+            sampled[k] = [v.position_at for v in known]
         p = placement.to_shared(ned_p, self.offsets)
         v = frames.enu_ned(ned_v.T).T
         eta = frames.euler_enu_ned(att.T).T

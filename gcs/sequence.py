@@ -31,9 +31,12 @@ Every step has a timeout; a failure names the vehicle and the step (:attr:`Seque
 and lands whoever may be armed. :meth:`Sequence.abort` (Ctrl-C) lands everyone from any
 airborne step. A vehicle whose link is lost is given up in every step, landing included: once
 every vehicle is landed or lost the sequence ends, naming the lost ones. The safety layer is
-:class:`gcs.setpoints.Guard`; every setpoint then passes :func:`gcs.setpoints.refusal` last: a
-refused one is replaced by :func:`gcs.setpoints.hold`, and a vehicle refused for
-``refused_land_s`` on end is landed.
+:class:`gcs.setpoints.Guard`; every tick's setpoints are one batch for the fleet
+(:class:`gcs.mavlink.packer.Batch`, queued in :attr:`Sequence.outbox`, taken by
+:meth:`Sequence.drain`), and every row passes :func:`gcs.setpoints.refusals` last: a refused one
+is replaced by :func:`gcs.setpoints.hold`, and a vehicle refused for ``refused_land_s`` on end
+is landed. Everything else a vehicle is sent goes through its own outbox
+(:meth:`gcs.vehicle.Vehicle.drain`).
 
 :meth:`Sequence.verdict` says how the flight went: ``ok`` only when every vehicle stayed
 commanded and inside the fence, no setpoint was refused, and all ended landed and disarmed;
@@ -57,6 +60,7 @@ from gcs.core.formation import Formation
 from gcs.core.mission import Mission
 from gcs.fleet import Fleet, FleetState
 from gcs.mavlink import px4
+from gcs.mavlink.packer import Batch
 from gcs.setpoints import CommandKind, Guard, SafetyLimits
 from gcs.vehicle import Vehicle
 
@@ -193,6 +197,7 @@ class Sequence:
     aborted: bool = False
     completed: bool = False  # the formation phase ran its whole duration
     messages: list[str] = field(default_factory=list)
+    outbox: list[Batch] = field(default_factory=list)  # setpoints to send (drain)
     refused: dict[int, dict[str, int]] = field(default_factory=dict)  # sysid -> kind -> count
     # CONNECT: when every vehicle was first ready (the origins get origin_wait_s more).
     _ready_at: float | None = None
@@ -505,16 +510,20 @@ class Sequence:
         eta = np.where(np.isfinite(state.eta), state.eta, 0.0)
         sent = self._send(now, accel, np.zeros_like(accel), eta, None, idle)
         yaw_enu = np.array([[0.0, 0.0, self.formation.setup.law.psi_d]])
-        yaw = np.full(self.fleet.n, frames.euler_enu_ned(yaw_enu)[0, 2])
-        for k, vehicle in enumerate(self.fleet.slots):
-            if vehicle is not None and flying[k]:
-                local = placement.to_local(carrot[:, k : k + 1], self.fleet.offsets[:, k : k + 1])
-                vel = frames.enu_ned(velocity[:, k : k + 1].T)[0]
-                msg = setpoints.position_setpoint(
-                    vehicle.sysid, _stamp(now), local[:, 0], vel, yaw[k]
-                )
-                self._send_checked(vehicle, msg, now, _hover(vehicle))
-                sent[k] = True
+        yaw = frames.euler_enu_ned(yaw_enu)[0, 2]
+        fly = [k for k, vehicle in enumerate(self.fleet.slots) if vehicle is not None and flying[k]]
+        if fly:
+            to = [self.fleet.slots[k] for k in fly]
+            local = placement.to_local(carrot[:, fly], self.fleet.offsets[:, fly])
+            batch = setpoints.position_setpoints(
+                [v.sysid for v in to if v is not None],
+                _stamp(now),
+                local.T,
+                frames.enu_ned(velocity[:, fly].T),
+                np.full(len(fly), yaw),
+            )
+            self._queue(batch, now)
+            sent[fly] = True
         return Out(goal, None, sent)
 
     # ------------------------------------------------------------------ FORMATION
@@ -545,14 +554,16 @@ class Sequence:
         # once: for BLIND_BRAKE_S it brakes on its last known velocity, which rides out a short
         # telemetry gap. Then it gets nothing, and PX4's own offboard-loss failsafe takes it
         # COM_OF_LOSS_T later: flying it blind any longer is worse.
-        blind = self._commanded() & ~state.fresh & np.isfinite(state.v).all(axis=0)
-        blind &= np.array(
-            [v is not None and v.state_age(now) <= BLIND_BRAKE_S for v in self.fleet.slots]
-        )
+        commanded = self._commanded()
+        blind = commanded & ~state.fresh & np.isfinite(state.v).all(axis=0)
+        for k in np.flatnonzero(blind).tolist():
+            vehicle = self.fleet.slots[k]
+            blind[k] = vehicle is not None and vehicle.state_age(now) <= BLIND_BRAKE_S
         # The vehicles' own limits: never command more tilt than any of them would fly.
-        flying = [vh for vh in self.fleet.vehicles if vh.commanded] or self.fleet.vehicles
-        tilt = min(np.radians(vh.param("MPC_TILTMAX_AIR")) for vh in flying)
-        margin = max(vh.param("MPC_THR_XY_MARG") for vh in flying)
+        table = self.fleet.param_table()
+        flying = commanded if commanded.any() else self._present()
+        tilt = np.radians(table["MPC_TILTMAX_AIR"][flying].min())
+        margin = table["MPC_THR_XY_MARG"][flying].max()
         guarded = self.guard.apply(
             cmd.accel,
             p,
@@ -650,6 +661,10 @@ class Sequence:
         return "ok", reasons
 
     # ------------------------------------------------------------------ sending
+    def _present(self) -> np.ndarray:
+        """Slots with a vehicle (all but discovery's still empty ones)."""
+        return np.array([v is not None for v in self.fleet.slots])
+
     def _commanded(self) -> np.ndarray:
         return np.array([v is not None and v.commanded for v in self.fleet.slots])
 
@@ -685,10 +700,10 @@ class Sequence:
             attitude, thrust = setpoints.accel_to_attitude(
                 accel, attitude[2], self.guard.mass, self.g
             )
-        sent = np.array([v is not None for v in self.fleet.slots]) & mask
+        sent = self._present() & mask
         chosen = [v for v, m in zip(self.fleet.slots, sent, strict=True) if v is not None and m]
         hover = np.array([_hover(v) for v in chosen])
-        messages = setpoints.encode(
+        batch = setpoints.encode(
             self.config.command,
             [v.sysid for v in chosen],
             _stamp(now),
@@ -699,36 +714,50 @@ class Sequence:
             self.guard.mass,
             self.g,
             hover,
-            setpoints.VehicleParams.of([v.params for v in chosen]),
+            setpoints.VehicleParams.of_table(self.fleet.param_table(), sent),
         )
-        for vehicle, msg, h in zip(chosen, messages, hover.tolist(), strict=True):
-            self._send_checked(vehicle, msg, now, h)
+        self._queue(batch, now)
         return sent
 
-    def _send_checked(
-        self, vehicle: Vehicle, msg: mavlink.MAVLink_message, now: float, hover: float
-    ) -> None:
-        """Queue ``msg`` unless :func:`setpoints.refusal` refuses it: then the vehicle holds, and
-        one refused for ``refused_land_s`` on end is landed."""
-        kind = setpoints.refusal(msg)
-        if kind is None:
-            self._refused_since.pop(vehicle.sysid, None)
-            vehicle.send(msg)
+    def _queue(self, batch: Batch, now: float) -> None:
+        """Queue ``batch`` for sending but its rows :func:`setpoints.refusals` refuses: those
+        vehicles hold instead, and one refused for ``refused_land_s`` on end is landed."""
+        if not len(batch):
             return
-        counts = self.refused.setdefault(vehicle.sysid, {})
-        counts[kind] = counts.get(kind, 0) + 1
-        if counts[kind] == 1:
-            self._say(f"vehicle {vehicle.sysid}: setpoint refused ({kind}); holding it")
-        since = self._refused_since.setdefault(vehicle.sysid, now)
-        if inputs.hover_thrust(hover) is not None:
-            hover = _DEFAULT_HOVER
-        vehicle.send(setpoints.hold(self.config.command, vehicle.sysid, _stamp(now), hover))
-        if vehicle.commanded and now - since >= self.config.refused_land_s:
-            self._say(
-                f"vehicle {vehicle.sysid}: setpoints refused for {now - since:.1f} s; landing it"
-            )
-            vehicle.land(now)
-            self._land_sent[vehicle.sysid] = now
+        codes = setpoints.refusals(batch)
+        targets = batch.rows["target_system"]
+        if self._refused_since:
+            for sysid in set(targets[codes == 0].tolist()) & self._refused_since.keys():
+                del self._refused_since[sysid]
+        if not codes.any():
+            self.outbox.append(batch)
+            return
+        self.outbox.append(batch.take(codes == 0))
+        held, hover = [], []
+        for sysid, code in zip(
+            targets[codes != 0].tolist(), codes[codes != 0].tolist(), strict=True
+        ):
+            vehicle = self.fleet.by_sysid[sysid]
+            kind = setpoints.REFUSALS[code]
+            assert kind is not None
+            counts = self.refused.setdefault(sysid, {})
+            counts[kind] = counts.get(kind, 0) + 1
+            if counts[kind] == 1:
+                self._say(f"vehicle {sysid}: setpoint refused ({kind}); holding it")
+            since = self._refused_since.setdefault(sysid, now)
+            h = _hover(vehicle)
+            held.append(sysid)
+            hover.append(_DEFAULT_HOVER if inputs.hover_thrust(h) is not None else h)
+            if vehicle.commanded and now - since >= self.config.refused_land_s:
+                self._say(f"vehicle {sysid}: setpoints refused for {now - since:.1f} s; landing it")
+                vehicle.land(now)
+                self._land_sent[sysid] = now
+        self.outbox.append(setpoints.hold(self.config.command, held, _stamp(now), np.array(hover)))
+
+    def drain(self) -> list[Batch]:
+        """The setpoints queued since the last drain, for the station to send."""
+        out, self.outbox = self.outbox, []
+        return out
 
 
 _DEFAULT_HOVER = px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]

@@ -26,9 +26,11 @@ Accelerations and attitudes do not depend on where a local origin is, so the sam
 every vehicle's own local frame; only positions need :mod:`gcs.placement`.
 
 Velocity setpoints are clipped to PX4's own limits (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN), as PX4
-would clip them. Whatever made a setpoint, :func:`refusal` checks the encoded message last: every
-field finite, thrust in [0, 1], a unit quaternion, accelerations, velocities and positions
-within bounds. A refused setpoint is never sent; :func:`hold` is sent in its place.
+would clip them. Setpoints are made for the fleet at once, as one
+:class:`gcs.mavlink.packer.Batch` (one row per vehicle, the payload as the wire carries it).
+Whatever made them, :func:`refusals` checks the encoded rows last: every field finite, thrust
+in [0, 1], a unit quaternion, accelerations, velocities and positions within bounds. A refused
+setpoint is never sent; :func:`hold` is sent in its place.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ from gcs import inputs
 from gcs.core import frames, law
 from gcs.core.jit import jit
 from gcs.core.mission import Limits
-from gcs.mavlink import px4
+from gcs.mavlink import packer, px4
+from gcs.mavlink.packer import Batch
 
 CommandKind = Literal["attitude", "acceleration", "velocity"]
 COMMAND_KINDS: tuple[CommandKind, ...] = ("attitude", "acceleration", "velocity")
@@ -118,15 +121,24 @@ class VehicleParams(NamedTuple):
     @classmethod
     def of(cls, values: list[dict[str, float]]) -> VehicleParams:
         """From each vehicle's {name: value} (missing names: PX4's defaults)."""
-        names = (
-            "MPC_THR_HOVER",
-            "MPC_XY_VEL_P_ACC",
-            "MPC_Z_VEL_P_ACC",
-            "MPC_XY_VEL_MAX",
-            "MPC_Z_VEL_MAX_UP",
-            "MPC_Z_VEL_MAX_DN",
-        )
-        return cls(*(np.array([v.get(n, _DEFAULT[n]) for v in values]) for n in names))
+        return cls(*(np.array([v.get(n, _DEFAULT[n]) for v in values]) for n in _PARAM_NAMES))
+
+    @classmethod
+    def of_table(cls, table: dict[str, np.ndarray], which: np.ndarray) -> VehicleParams:
+        """The vehicles ``which`` (a mask or indices) of a fleet's ``{name: value per slot}``
+        (:meth:`gcs.fleet.Fleet.param_table`)."""
+        return cls(*(table[n][which] for n in _PARAM_NAMES))
+
+
+# VehicleParams' fields, in order.
+_PARAM_NAMES = (
+    "MPC_THR_HOVER",
+    "MPC_XY_VEL_P_ACC",
+    "MPC_Z_VEL_P_ACC",
+    "MPC_XY_VEL_MAX",
+    "MPC_Z_VEL_MAX_UP",
+    "MPC_Z_VEL_MAX_DN",
+)
 
 
 def limit_thrust_vector(
@@ -324,6 +336,10 @@ def velocity_gains(
     return np.stack([xy, xy, z]).astype(float)
 
 
+SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+SET_ATTITUDE_TARGET = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+
+
 def encode(
     kind: CommandKind,
     sysids: list[int],
@@ -336,35 +352,20 @@ def encode(
     g: float,
     hover: np.ndarray,
     params: VehicleParams | None = None,
-) -> list[mavlink.MAVLink_message]:
-    """One setpoint message per vehicle of the chosen kind; inputs (3, N) / (N,) ENU, FLU;
-    ``params`` the vehicles' own velocity gains and limits (PX4's defaults without).
-
-    Frame conversions run once for the fleet (:mod:`gcs.core.frames`); the loop only builds
-    messages.
-    """
-    comp = px4.MAV_COMP_ID_AUTOPILOT1
+) -> Batch:
+    """One setpoint per vehicle of the chosen kind, as one :class:`gcs.mavlink.packer.Batch`;
+    inputs (3, N) / (N,) ENU, FLU; ``params`` the vehicles' own velocity gains and limits (PX4's
+    defaults without). Frame conversions run once for the fleet (:mod:`gcs.core.frames`)."""
     euler_ned = frames.euler_enu_ned(attitude.T)
     if kind == "attitude":
-        q = frames.euler_to_quaternion(euler_ned).tolist()
-        thrust = normalised_thrust(thrust_n, mass, g, hover).tolist()
-        return [
-            mavlink.MAVLink_set_attitude_target_message(
-                time_boot_ms,
-                sysid,
-                comp,
-                px4.ATTITUDE_TARGET_IGNORE_RATES,
-                q[k],
-                0.0,
-                0.0,
-                0.0,
-                thrust[k],
-            )
-            for k, sysid in enumerate(sysids)
-        ]
+        return _attitude_target(
+            sysids,
+            time_boot_ms,
+            frames.euler_to_quaternion(euler_ned),
+            normalised_thrust(thrust_n, mass, g, hover),
+        )
     zeros = np.zeros((len(sysids), 3))
     if kind == "velocity":
-        mask = px4.TYPEMASK_VELOCITY_ONLY
         if params is None:
             v_sp = limit_velocity(velocity + accel / velocity_gains())
         else:
@@ -375,17 +376,68 @@ def encode(
                 params.z_vel_max_up,
                 params.z_vel_max_dn,
             )
-        vel, acc = frames.enu_ned(v_sp.T), zeros
-    else:
-        mask = px4.TYPEMASK_ACCEL_ONLY
-        vel, acc = zeros, frames.enu_ned(accel.T)
-    rows = np.concatenate([vel, acc, euler_ned[:, 2:]], axis=1).tolist()
-    return [
-        mavlink.MAVLink_set_position_target_local_ned_message(
-            time_boot_ms, sysid, comp, px4.MAV_FRAME_LOCAL_NED, mask, 0.0, 0.0, 0.0, *rows[k], 0.0
+        return _position_target(
+            sysids,
+            time_boot_ms,
+            px4.TYPEMASK_VELOCITY_ONLY,
+            zeros,
+            frames.enu_ned(v_sp.T),
+            zeros,
+            euler_ned[:, 2],
         )
-        for k, sysid in enumerate(sysids)
-    ]
+    return _position_target(
+        sysids,
+        time_boot_ms,
+        px4.TYPEMASK_ACCEL_ONLY,
+        zeros,
+        zeros,
+        frames.enu_ned(accel.T),
+        euler_ned[:, 2],
+    )
+
+
+def _attitude_target(
+    sysids: list[int] | np.ndarray, time_boot_ms: int, q: np.ndarray, thrust: np.ndarray
+) -> Batch:
+    """SET_ATTITUDE_TARGET rows: quaternions (N, 4) FRD in NED, normalised thrusts (N,)."""
+    rows = packer.rows(SET_ATTITUDE_TARGET, len(sysids))
+    rows["time_boot_ms"] = time_boot_ms
+    rows["target_system"] = sysids
+    rows["target_component"] = px4.MAV_COMP_ID_AUTOPILOT1
+    rows["type_mask"] = px4.ATTITUDE_TARGET_IGNORE_RATES
+    with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: inf, refused as sent
+        rows["q"] = q
+        rows["thrust"] = thrust
+    return Batch(SET_ATTITUDE_TARGET, rows)
+
+
+def _position_target(
+    sysids: list[int] | np.ndarray,
+    time_boot_ms: int,
+    type_mask: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    accel: np.ndarray,
+    yaw: np.ndarray,
+) -> Batch:
+    """SET_POSITION_TARGET_LOCAL_NED rows in MAV_FRAME_LOCAL_NED: (N, 3) NED positions,
+    velocities and accelerations, (N,) yaws; ``type_mask`` says which PX4 flies."""
+    rows = packer.rows(SET_POSITION_TARGET_LOCAL_NED, len(sysids))
+    rows["time_boot_ms"] = time_boot_ms
+    rows["target_system"] = sysids
+    rows["target_component"] = px4.MAV_COMP_ID_AUTOPILOT1
+    rows["coordinate_frame"] = px4.MAV_FRAME_LOCAL_NED
+    rows["type_mask"] = type_mask
+    with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: inf, refused as sent
+        for names, values in (
+            (("x", "y", "z"), position),
+            (("vx", "vy", "vz"), velocity),
+            (("afx", "afy", "afz"), accel),
+        ):
+            for axis, name in enumerate(names):
+                rows[name] = values[:, axis]
+        rows["yaw"] = yaw
+    return Batch(SET_POSITION_TARGET_LOCAL_NED, rows)
 
 
 def ramp(
@@ -401,29 +453,25 @@ def ramp(
     return start + unit * travelled, unit * np.where(moving, speed, 0.0)
 
 
-def position_setpoint(
-    sysid: int,
+def position_setpoints(
+    sysids: list[int],
     time_boot_ms: int,
     position_ned: np.ndarray,
     velocity_ned: np.ndarray,
-    yaw_ned: float,
-) -> mavlink.MAVLink_message:
-    """SET_POSITION_TARGET_LOCAL_NED with a position, its velocity feed-forward and yaw, in the
-    vehicle's own local frame (type_mask 2496: PX4 runs its position and velocity loops)."""
-    p, v = position_ned.tolist(), velocity_ned.tolist()
-    return mavlink.MAVLink_set_position_target_local_ned_message(
+    yaw_ned: np.ndarray,
+) -> Batch:
+    """SET_POSITION_TARGET_LOCAL_NED with positions, their velocity feed-forward and yaws (N, 3)
+    / (N,), each in its vehicle's own local frame (type_mask 2496: PX4 runs its position and
+    velocity loops)."""
+    zeros = np.zeros((len(sysids), 3))
+    return _position_target(
+        sysids,
         time_boot_ms,
-        sysid,
-        px4.MAV_COMP_ID_AUTOPILOT1,
-        px4.MAV_FRAME_LOCAL_NED,
         px4.TYPEMASK_POSITION_VELOCITY,
-        *p,
-        *v,
-        0.0,
-        0.0,
-        0.0,
+        position_ned,
+        velocity_ned,
+        zeros,
         yaw_ned,
-        0.0,
     )
 
 
@@ -432,64 +480,74 @@ def ground_idle_accel(g: float) -> np.ndarray:
     return np.array([0.0, 0.0, (GROUND_IDLE_FRACTION - 1.0) * g])
 
 
-def _norm(*values: float) -> float:
-    return math.sqrt(sum(x * x for x in values))
+# Why a setpoint is refused, by code (0: it is not).
+REFUSALS: tuple[str | None, ...] = (
+    None,
+    "non-finite attitude setpoint",
+    "attitude quaternion not of unit norm",
+    "thrust outside [0, 1]",
+    "non-finite position setpoint",
+    "position setpoint out of range",
+    "velocity setpoint out of range",
+    "acceleration setpoint out of range",
+    "yaw setpoint out of range",
+)
+
+
+def refusals(batch: Batch) -> np.ndarray:
+    """Per row of ``batch``, as encoded (float32), the code in :data:`REFUSALS` of why it must
+    not go out (the first check it fails, in that order), 0 if it may: every field finite,
+    thrust in [0, 1], a unit quaternion, what PX4 is to fly within bounds."""
+    r = batch.rows
+    if batch.msgid == SET_ATTITUDE_TARGET:
+        q = r["q"].astype(float)
+        rates = np.stack([r[n] for n in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")])
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(rates).all(axis=0)
+        finite &= np.isfinite(r["thrust"])
+        checks = [
+            ~finite,
+            np.abs(np.linalg.norm(q, axis=1) - 1.0) > QUATERNION_NORM_TOLERANCE,
+            ~((r["thrust"] >= 0.0) & (r["thrust"] <= 1.0)),
+        ]
+        first = 1
+    elif batch.msgid == SET_POSITION_TARGET_LOCAL_NED:
+        names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
+        v = np.stack([r[n] for n in names]).astype(float)
+        mask = r["type_mask"]
+        finite = np.isfinite(v).all(axis=0) & np.isfinite(r["yaw"])
+        bits = (px4.TYPEMASK_POSITION, px4.TYPEMASK_VELOCITY, px4.TYPEMASK_ACCELERATION)
+        used = [(mask & bit) == 0 for bit in bits]
+        checks = [
+            ~finite,
+            used[0] & (np.abs(v[0:3]).max(axis=0) > inputs.MAX_POSITION_M),
+            used[1] & (np.linalg.norm(v[3:6], axis=0) > MAX_VELOCITY_SETPOINT_MPS),
+            used[2] & (np.linalg.norm(v[6:9], axis=0) > MAX_ACCEL_SETPOINT_MPS2),
+            np.abs(r["yaw"]) > 2 * math.pi,
+        ]
+        first = 4
+    else:
+        return np.zeros(len(r), dtype=np.int64)
+    codes = np.zeros(len(r), dtype=np.int64)
+    with np.errstate(invalid="ignore"):
+        for code in reversed(range(len(checks))):  # the first failed check is the one named
+            codes[checks[code]] = first + code
+    return codes
 
 
 def refusal(msg: mavlink.MAVLink_message) -> str | None:
-    """Why an encoded setpoint must not go out (a non-finite or out-of-range field), or None."""
-    if isinstance(msg, mavlink.MAVLink_set_attitude_target_message):
-        values = [*msg.q, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust]
-        if not all(map(math.isfinite, values)):
-            return "non-finite attitude setpoint"
-        if abs(_norm(*msg.q) - 1.0) > QUATERNION_NORM_TOLERANCE:
-            return "attitude quaternion not of unit norm"
-        if not 0.0 <= msg.thrust <= 1.0:
-            return "thrust outside [0, 1]"
-        return None
-    if isinstance(msg, mavlink.MAVLink_set_position_target_local_ned_message):
-        position = (msg.x, msg.y, msg.z)
-        velocity = (msg.vx, msg.vy, msg.vz)
-        accel = (msg.afx, msg.afy, msg.afz)
-        if not all(map(math.isfinite, (*position, *velocity, *accel, msg.yaw))):
-            return "non-finite position setpoint"
-        mask = msg.type_mask
-        if not mask & px4.TYPEMASK_POSITION and max(map(abs, position)) > inputs.MAX_POSITION_M:
-            return "position setpoint out of range"
-        if not mask & px4.TYPEMASK_VELOCITY and _norm(*velocity) > MAX_VELOCITY_SETPOINT_MPS:
-            return "velocity setpoint out of range"
-        if not mask & px4.TYPEMASK_ACCELERATION and _norm(*accel) > MAX_ACCEL_SETPOINT_MPS2:
-            return "acceleration setpoint out of range"
-        if abs(msg.yaw) > 2 * math.pi:
-            return "yaw setpoint out of range"
-        return None
-    return None
+    """Why an encoded setpoint must not go out (:func:`refusals` of one message), or None."""
+    return REFUSALS[int(refusals(packer.batch_of(msg))[0])]
 
 
-def hold(kind: CommandKind, sysid: int, time_boot_ms: int, hover: float) -> mavlink.MAVLink_message:
-    """What a vehicle gets instead of a refused setpoint: level at the hover thrust (attitude),
+def hold(
+    kind: CommandKind, sysids: list[int], time_boot_ms: int, hover: np.ndarray | float
+) -> Batch:
+    """What vehicles get instead of refused setpoints: level at their hover thrust (attitude),
     zero acceleration (PX4 hovers on its thrust estimate) or zero velocity (PX4 brakes)."""
+    n = len(sysids)
     if kind == "attitude":
-        return mavlink.MAVLink_set_attitude_target_message(
-            time_boot_ms,
-            sysid,
-            px4.MAV_COMP_ID_AUTOPILOT1,
-            px4.ATTITUDE_TARGET_IGNORE_RATES,
-            [1.0, 0.0, 0.0, 0.0],
-            0.0,
-            0.0,
-            0.0,
-            hover,
-        )
+        level = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
+        return _attitude_target(sysids, time_boot_ms, level, np.broadcast_to(hover, (n,)))
     mask = px4.TYPEMASK_VELOCITY_ONLY if kind == "velocity" else px4.TYPEMASK_ACCEL_ONLY
-    zeros = [0.0] * 9
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        time_boot_ms,
-        sysid,
-        px4.MAV_COMP_ID_AUTOPILOT1,
-        px4.MAV_FRAME_LOCAL_NED,
-        mask,
-        *zeros,
-        0.0,
-        0.0,
-    )
+    zeros = np.zeros((n, 3))
+    return _position_target(sysids, time_boot_ms, mask, zeros, zeros, zeros, np.zeros(n))

@@ -40,6 +40,7 @@ from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr, Message, Tlog
 from gcs.mavlink.link import Link
+from gcs.mavlink.packer import Batch
 from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
 from gcs.sequence import IDLE_RATE_HZ, Config, Sequence
@@ -227,8 +228,23 @@ class Station:
             self._log_event(now, notice.level, str(notice))
             self.digest.add(notice, now)
 
+    def _send_batch(self, batch: Batch) -> None:
+        """One tick's setpoints, each to its vehicle's route: one packing per link."""
+        rows: dict[Link, tuple[list[int], list[Addr]]] = {}
+        routes = self.routes
+        for k, sysid in enumerate(batch.rows["target_system"].tolist()):
+            route = routes.get(sysid)
+            if route is not None:
+                chosen, addrs = rows.setdefault(route[0], ([], []))
+                chosen.append(k)
+                addrs.append(route[1])
+        for link, (chosen, addrs) in rows.items():
+            link.send_batch(batch if len(chosen) == len(batch) else batch.take(chosen), addrs)
+
     def _flush(self) -> None:
         """Send every queued message; log every notice, print the digest's lines."""
+        for batch in self.sequence.drain():
+            self._send_batch(batch)
         for vehicle in self.fleet.vehicles:
             self._flush_vehicle(vehicle)
         now = self.clock.now()

@@ -123,6 +123,7 @@ class Vehicle:
     origin_source: str | None = None
     hover_thrust: float | None = None  # MPC_THR_HOVER once read (attitude setpoints need it)
     params: dict[str, float] = field(default_factory=dict)  # px4.READ_PARAMS as read
+    params_read: int = 0  # PARAM_VALUEs taken into params: Fleet.param_table's cache key
     acks: dict[int, px4.AckResult] = field(default_factory=dict)
     statustexts: deque[tuple[float, int, str]] = field(
         default_factory=lambda: deque(maxlen=inputs.STATUSTEXTS_KEPT)
@@ -393,6 +394,7 @@ class Vehicle:
                 f"{name} = {value!r} is outside PX4's range {low:g}-{high:g}; "
                 f"using the default {default:g}",
             )
+        self.params_read += 1
         if name == HOVER_PARAM:
             self.hover_thrust = self.params[name]
 
@@ -534,7 +536,7 @@ class Vehicle:
 
     def poll(self, now: float) -> None:
         """Time passes: retry unanswered commands and the hover-thrust read, track staleness."""
-        for pending in list(self._pending):
+        for pending in list(self._pending) if self._pending else ():
             if pending.sent_at is None or now - pending.sent_at < self.command_timeout_s:
                 continue
             if pending.attempts >= self.command_attempts:
@@ -548,14 +550,15 @@ class Vehicle:
             # MAVLink's command protocol: a retry repeats the command with confirmation + 1.
             pending.msg.confirmation = pending.attempts - 1
             self._outbox.append(pending.msg)
-        self._send_window(now)
-        unread = [name for name in px4.READ_PARAMS if name not in self.params]
+        if self._pending:
+            self._send_window(now)
         if (
             self._connected
-            and unread
+            and len(self.params) < len(px4.READ_PARAMS)  # it only ever holds READ_PARAMS
             and (self._param_asked_at is None or now - self._param_asked_at >= self.param_period_s)
         ):
             self._param_asked_at = now
+            unread = [name for name in px4.READ_PARAMS if name not in self.params]
             for name in unread:
                 self._outbox.append(
                     mavlink.MAVLink_param_request_read_message(

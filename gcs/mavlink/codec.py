@@ -236,8 +236,14 @@ class PeerCodec:
             # behind its own time for a replay. Never behind the wall clock, always increasing.
             signing.timestamp = max(signing.timestamp, signing_timestamp())
         packet = bytes(msg.pack(self.mav))
-        self.mav.seq = (self.mav.seq + 1) % 256
+        self.take_seq()
         return packet
+
+    def take_seq(self) -> int:
+        """The sequence number of the next packet to this peer, counted as used."""
+        seq = int(self.mav.seq)
+        self.mav.seq = (seq + 1) % 256
+        return seq
 
     def resequence(self, msg: Message, packet: bytes) -> bytes:
         """``msg`` as :meth:`encode` would pack it, from ``packet``: the same message already
@@ -247,11 +253,10 @@ class PeerCodec:
         if self.signing or packet[0] != mavlink.PROTOCOL_MARKER_V2:
             return self.encode(msg)
         frame = bytearray(packet)
-        frame[4] = self.mav.seq  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
+        frame[4] = self.take_seq()  # MAVLink 2 header: magic, len, incompat, compat, seq, ...
         crc = mavlink.x25crc(frame[1:-2])  # the header after the magic, then the payload
         crc.accumulate(bytes([msg.crc_extra]))
         frame[-2:] = struct.pack("<H", crc.crc)
-        self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(frame)
 
     def decode(self, data: bytes) -> tuple[list[Message], list[str]]:

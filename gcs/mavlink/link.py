@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from gcs.mavlink import fastcodec
+from gcs.mavlink import fastcodec, packer
 from gcs.mavlink.carriers import CARRIERS
 from gcs.mavlink.codec import (
     GCS_COMPONENT_ID,
@@ -101,6 +101,7 @@ class Link:
         trying in the background."""
         if self._fast:  # compiled now (seconds on a cold cache), not on a vehicle's time
             fastcodec.decode_datagrams([b""])
+        packer.warm_up()
         await self.carrier.open()
         return self
 
@@ -250,6 +251,27 @@ class Link:
             self.tlog.write(packet)
         self.sent += 1
         return True
+
+    def send_batch(self, batch: packer.Batch, addrs: list[Addr]) -> int:
+        """Send row k of ``batch`` to ``addrs[k]`` as :meth:`send` would send it as a message;
+        returns how many went. Unsigned datagrams are framed in one compiled call
+        (:func:`gcs.mavlink.packer.frames`); a key or a stream packs each through pymavlink."""
+        if self.signing_key is not None or self.carrier.stream:
+            return sum(self.send(m, a) for m, a in zip(packer.messages(batch), addrs, strict=True))
+        targets = [self.carrier.target(addr) for addr in addrs]
+        seqs = [self._codec(t).take_seq() if t is not None else 0 for t in targets]
+        data, ends = packer.frames(batch, seqs, self.system_id, self.component_id)
+        send, tlog, sent, start = self.carrier.send, self.tlog, 0, 0
+        for target, end in zip(targets, ends, strict=True):
+            packet = data[start:end]
+            start = end
+            if target is None or not send(packet, target):
+                continue
+            if tlog is not None:
+                tlog.write(packet)
+            sent += 1
+        self.sent += sent
+        return sent
 
     def close(self) -> None:
         self.carrier.close()

@@ -17,9 +17,22 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core import frames
-from gcs.mavlink import px4
+from gcs.mavlink import packer, px4
+from gcs.sequence import Sequence
 
 HOME = (47.397742, 8.545594, 488.0)
+
+
+def outgoing(seq: Sequence) -> dict[int, list[mavlink.MAVLink_message]]:
+    """What a tick of ``seq`` sends each system id, as the station would send it: the queued
+    setpoint batches as messages, then each vehicle's own outbox."""
+    out: dict[int, list[mavlink.MAVLink_message]] = {}
+    for batch in seq.drain():
+        for msg in packer.messages(batch):
+            out.setdefault(msg.target_system, []).append(msg)
+    for vehicle in seq.fleet.vehicles:
+        out.setdefault(vehicle.sysid, []).extend(vehicle.drain()[0])
+    return out
 
 
 class Px4Double:

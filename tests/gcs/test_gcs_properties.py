@@ -21,7 +21,7 @@ from unittest import mock
 import numpy as np
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
-from px4_double import Px4Double
+from px4_double import Px4Double, outgoing
 from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_sequence import RATE, tetrahedron
 
@@ -582,9 +582,9 @@ def fly_under_attack(
                 for msg in fixed or hostile_messages(spec, doubles[slot]):
                     vehicles[slot].handle(msg, t)
         seq.tick(t)
+        sent = outgoing(seq)
         for vehicle, double in zip(vehicles, doubles, strict=True):
-            out, _ = vehicle.drain()
-            for msg in out:
+            for msg in sent[vehicle.sysid]:
                 check_outgoing(msg)
                 for reply in double.receive(msg, t):
                     vehicle.handle(reply, t)

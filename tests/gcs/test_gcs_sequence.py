@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from px4_double import Px4Double
+from px4_double import Px4Double, outgoing
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import fleet as fleet_module
@@ -55,9 +55,10 @@ class Flight:
                 for msg in d.step(t, dt):
                     self.fleet.by_sysid[d.sysid].handle(msg, t)
             self.ticks.append(self.seq.tick(t))
+            sent = outgoing(self.seq)
             for vehicle, d in zip(self.fleet.slots, self.doubles, strict=True):
                 assert vehicle is not None
-                out, _ = vehicle.drain()
+                out = sent[vehicle.sysid]
                 self.outgoing += out
                 for msg in out:
                     for reply in d.receive(msg, t):

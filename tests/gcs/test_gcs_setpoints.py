@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import setpoints
 from gcs.core import frames
-from gcs.mavlink import px4
+from gcs.mavlink import packer, px4
 from gcs.setpoints import SafetyLimits
 
 G = 9.81
@@ -69,6 +69,11 @@ def test_accel_to_attitude_inverts_eq4() -> None:
     assert u1[2] == pytest.approx(0.5 * G)
 
 
+def encode_fleet(*args: object) -> list[mavlink.MAVLink_message]:
+    """setpoints.encode's batch as pymavlink messages."""
+    return packer.messages(setpoints.encode(*args))  # type: ignore[arg-type]
+
+
 def encode_one(
     kind: str,
     accel: list[float],
@@ -79,7 +84,7 @@ def encode_one(
 ) -> mavlink.MAVLink_message:
     """One vehicle (sysid 3) through the fleet encoder, packed and decoded."""
     col = lambda x: np.array(x, dtype=float).reshape(3, 1)  # noqa: E731
-    (msg,) = setpoints.encode(
+    batch = setpoints.encode(
         kind,
         [3],
         1234,
@@ -91,6 +96,7 @@ def encode_one(
         G,
         np.array([hover]),
     )
+    (msg,) = packer.messages(batch)
     return roundtrip(msg)
 
 
@@ -127,7 +133,7 @@ def test_velocity_target_adds_accel_over_px4_gain() -> None:
 
 def test_fleet_encoding_keeps_vehicles_apart() -> None:
     accel = np.array([[1.0, -1.0], [0.0, 0.5], [0.0, 0.0]])
-    msgs = setpoints.encode(
+    msgs = encode_fleet(
         "acceleration",
         [7, 9],
         0,
@@ -200,8 +206,8 @@ def test_the_last_check_refuses_non_finite_and_out_of_range_fields(kind: str) ->
         0.5,
         9.81,
         np.array([0.5]),
-    )[0]
-    assert setpoints.refusal(good) is None
+    )
+    assert setpoints.refusals(good).tolist() == [0]
     bad = setpoints.encode(
         kind,  # type: ignore[arg-type]
         [1],
@@ -213,16 +219,32 @@ def test_the_last_check_refuses_non_finite_and_out_of_range_fields(kind: str) ->
         0.5,
         9.81,
         np.array([0.5]),
-    )[0]
-    assert setpoints.refusal(bad) is not None
-    assert setpoints.refusal(setpoints.hold(kind, 1, 0, 0.5)) is None  # type: ignore[arg-type]
+    )
+    assert setpoints.refusals(bad).tolist() != [0]
+    assert setpoints.refusal(packer.messages(bad)[0]) is not None  # the one-message form agrees
+    hold = setpoints.hold(kind, [1, 2], 0, np.array([0.5, 0.4]))  # type: ignore[arg-type]
+    assert setpoints.refusals(hold).tolist() == [0, 0]
 
 
 def test_the_last_check_bounds_what_would_be_finite_but_absurd() -> None:
-    fast = setpoints.position_setpoint(1, 0, np.zeros(3), np.array([100.0, 0.0, 0.0]), 0.0)
-    far = setpoints.position_setpoint(1, 0, np.array([1e7, 0.0, 0.0]), np.zeros(3), 0.0)
-    assert setpoints.refusal(fast) == "velocity setpoint out of range"
-    assert setpoints.refusal(far) == "position setpoint out of range"
+    position = np.array([[0.0, 0.0, 0.0], [1e7, 0.0, 0.0], [1.0, 2.0, -3.0], [0.0, 0.0, 0.0]])
+    velocity = np.array([[100.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    yaw = np.array([0.0, 0.0, 1.0, 7.0])
+    batch = setpoints.position_setpoints([1, 2, 3, 4], 0, position, velocity, yaw)
+    reasons = [setpoints.REFUSALS[c] for c in setpoints.refusals(batch).tolist()]
+    assert reasons == [
+        "velocity setpoint out of range",
+        "position setpoint out of range",
+        None,
+        "yaw setpoint out of range",
+    ]
+    # A value beyond float32's range is refused as what would be sent: infinite.
+    huge = setpoints.position_setpoints(
+        [1], 0, np.array([[0.0, 0.0, 1e39]]), velocity[:1] * 0, yaw[:1]
+    )
+    assert setpoints.refusals(huge).tolist() == [
+        setpoints.REFUSALS.index("non-finite position setpoint")
+    ]
 
 
 # --- Issue 11: the PX4 parameters the setpoints depend on are the vehicles' own.
@@ -231,7 +253,7 @@ def test_the_last_check_bounds_what_would_be_finite_but_absurd() -> None:
 def test_velocity_setpoints_use_each_vehicles_own_gains_and_limits() -> None:
     own = setpoints.VehicleParams.of([{"MPC_XY_VEL_MAX": 5.0}, {"MPC_XY_VEL_P_ACC": 3.0}])
     accel = np.array([[20.0, 3.0], [0.0, 0.0], [0.0, 0.0]])
-    msgs = setpoints.encode(
+    msgs = encode_fleet(
         "velocity",
         [1, 2],
         0,
