@@ -84,9 +84,9 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
-from gcs.fleet import Fleet  # noqa: E402
-from gcs.mavlink import packer, px4  # noqa: E402
-from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr, PeerCodec  # noqa: E402
+from gcs.mavlink import px4  # noqa: E402
+from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
+from gcs.mavlink.fastcodec import HotStates  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
@@ -127,18 +127,10 @@ def ring_mission(n: int) -> Mission:
     return parse_mission(data, f"ring-{n}")
 
 
-def flying_sequence(mission: Mission) -> Sequence:
-    """A sequence already in the formation phase with every vehicle commanded."""
-    fleet = Fleet(mission.n, mission.sysids(), mission.initial_positions)
-    seq = Sequence.for_mission(mission.with_duration(80.0), fleet)  # the study caps 254 at 88 s
-    enter_formation(seq)
-    return seq
-
-
-def enter_formation(seq: Sequence) -> None:
-    """Put ``seq`` in the formation phase, every vehicle settled and commanded."""
+def enter_formation(seq: Sequence, now: float = 0.0) -> None:
+    """Put ``seq`` in the formation phase at ``now``, every vehicle settled and commanded."""
     seq.fleet.place(use_geodetic=False)
-    seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, 0.0, 0.0
+    seq.phase, seq.phase_since, seq.formation_t0 = Phase.FORMATION, now, now
     for vehicle in seq.fleet.vehicles:
         settle(vehicle)
         vehicle.commanded = True
@@ -289,35 +281,51 @@ def messages_per_s(n: int, streams: str) -> float:
     return n * sum(stream_rates(streams).values())
 
 
+class BenchClock:
+    """The station's clock in the sans-I/O tick cost: the bench's own time, ``t`` (s)."""
+
+    t = 0.0
+    rejected = 0
+
+    def now(self) -> float:
+        return self.t
+
+    def observe(self, msg: mavlink.MAVLink_message) -> None:
+        """The bench's time ignores the vehicles."""
+
+    def observe_ms(self, t_ms: float) -> None:
+        """The bench's time ignores the vehicles."""
+
+
+def bench_station(n: int, urls: list[str] | None = None) -> Station:
+    """The station ``gcs fly`` would run for the ring of ``n`` (quiet: its console discarded)."""
+    return Station(
+        ring_mission(n).with_duration(80.0),  # the study caps 254 at 88 s
+        Options(urls=urls or [], live=False),
+        Console(file=io.StringIO()),
+    )
+
+
 def tick_cost(n: int, streams: str) -> dict[str, float]:
-    """Median microseconds per tick over one cycle: decoding one period's datagrams through the
-    link's decoder, and the control tick itself."""
-    mission = ring_mission(n)
-    seq = flying_sequence(mission)
-    now = 0.0
-
-    def on_message(link: Link, msg: mavlink.MAVLink_message, addr: tuple[str, int]) -> None:
-        vehicle = seq.fleet.by_sysid.get(msg.get_srcSystem())
-        if vehicle is not None:
-            vehicle.handle(msg, now)
-
+    """Median microseconds per tick over one cycle: one period's datagrams through the station's
+    receive path (its link and callbacks, gcs.station.Station), and its control tick with the
+    setpoints framed for sending (Station._flush, on a link never opened: no sendto)."""
+    station, other = (bench_station(n) for _ in range(2))
+    clock = station.clock = other.clock = BenchClock()  # type: ignore[assignment]
+    seq = station.sequence
     url = parse_url("udpin://127.0.0.1:14550")  # never opened: no socket
-
-    def on_state(
-        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
-    ) -> None:
-        vehicle = seq.fleet.by_sysid.get(sysid)
-        if vehicle is not None:
-            vehicle.take_state(msgid, values, now)
-
-    link = Link(url, on_message, wanted=HANDLED_IDS, on_state=on_state)
-    everything = Link(url, on_message)  # the same bytes all through pymavlink, for comparison
-    codec = PeerCodec(GCS_SYSTEM_ID, GCS_COMPONENT_ID)
-    ticks = tick_datagrams(mission, streams)
+    link = Link(url, station._on_message, wanted=HANDLED_IDS, on_states=station._on_states)
+    # The same bytes all through pymavlink, as a link without the compiled path takes them, to a
+    # station of its own (the first would take a second link's vehicles for spoofers).
+    everything = Link(url, other._on_message)
+    enter_formation(seq)
+    ticks = tick_datagrams(station.mission, streams)
     decode_us, pymavlink_us, tick_us = [], [], []
     for k in range(CYCLE_TICKS + 5):
-        now = k / RATE_HZ
-        bursts = [[(data, EMITTER_ADDR) for data in slot] for slot in ticks[k % CYCLE_TICKS]]
+        clock.t = now = k / RATE_HZ
+        bursts = [
+            [(data, EMITTER_ADDR) for data in slot] for slot in ticks[k % CYCLE_TICKS] if slot
+        ]
         t0 = time.perf_counter()
         for burst in bursts:
             everything.received_datagrams(burst)
@@ -325,22 +333,16 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
         for burst in bursts:
             link.received_datagrams(burst)
         t2 = time.perf_counter()
-        seq.tick(now)
-        for batch in seq.drain():  # framed as Link.send_batch frames them, without the sendto
-            packer.frames(
-                batch,
-                [codec.take_seq() for _ in range(len(batch))],
-                GCS_SYSTEM_ID,
-                GCS_COMPONENT_ID,
-            )
-        for vehicle in seq.fleet.vehicles:
-            for msg in vehicle.drain()[0]:
-                codec.encode(msg)
+        station.recorder.record(seq.tick(now), 0.0)
+        station._flush()
+        other.sequence.drain()
         t3 = time.perf_counter()
-        if k >= 5:  # after the first ticks (numba compilation, caches)
+        if k >= 5:  # after the first ticks (numba compilation, caches, every vehicle pinned)
             pymavlink_us.append((t1 - t0) * 1e6)
             decode_us.append((t2 - t1) * 1e6)
             tick_us.append((t3 - t2) * 1e6)
+    if seq.phase != Phase.FORMATION:
+        raise RuntimeError(f"N={n}: the tick cost left the formation phase: {seq.failure}")
     return {
         "decode_us": float(np.median(decode_us)),
         "decode_pymavlink_us": float(np.median(pymavlink_us)),
@@ -423,22 +425,16 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     loop = asyncio.get_running_loop()
     assert proc.stdout is not None
     await loop.run_in_executor(None, proc.stdout.readline)  # "ready": its imports are done
-    station = Station(
-        ring_mission(n).with_duration(80.0),  # the study caps 254 at 88 s
-        Options(urls=[f"udpin://127.0.0.1:{port}"], live=False),
-        Console(file=io.StringIO()),
-    )
-    enter_formation(station.sequence)
+    station = bench_station(n, [f"udpin://127.0.0.1:{port}"])
     arrived: dict[int, float] = {}
     lat_ms: list[float] = []
-    on_state, flush = station._on_state, station._flush
+    on_states, flush = station._on_states, station._flush
 
-    def timed_state(
-        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
-    ) -> None:
-        on_state(link, msgid, sysid, compid, values, addr)
-        if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            arrived[sysid] = time.monotonic()
+    def timed_states(link: Link, hot: HotStates, addrs: list[Addr]) -> None:
+        on_states(link, hot, addrs)
+        now = time.monotonic()
+        positions = hot.kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+        arrived.update(dict.fromkeys(hot.sysid[positions].tolist(), now))
 
     def timed_flush() -> None:
         flush()
@@ -446,13 +442,18 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
         lat_ms.extend((t_sent - t) * 1e3 for t in arrived.values())
         arrived.clear()
 
-    station._on_state, station._flush = timed_state, timed_flush  # type: ignore[method-assign]
-    flight = asyncio.create_task(station.run())
+    station._on_states, station._flush = timed_states, timed_flush  # type: ignore[method-assign]
+    for vehicle in station.fleet.vehicles:
+        settle(vehicle)  # no connection requests: the emitter answers nothing
+    flight = asyncio.create_task(station.run())  # in its connect phase until every state is in
     fleet = station.fleet
     deadline = time.monotonic() + 30.0
-    while time.monotonic() < deadline and len(fleet.paths) < n and not flight.done():
-        await asyncio.sleep(0.05)  # every vehicle's first heartbeat pins it
-    await asyncio.sleep(WARM_UP_S)  # its stream requests, the first states
+    while time.monotonic() < deadline and not flight.done():
+        if all(v.has_state() and not v.stale for v in fleet.vehicles):
+            break  # every vehicle's first heartbeat pinned it, and its states came in
+        await asyncio.sleep(0.05)
+    enter_formation(station.sequence, station.clock.now())
+    await asyncio.sleep(WARM_UP_S)
     link = station.links[0]
     lat_ms.clear()
     cpu0, rx0, missed0, t0 = time.process_time(), link.received, station.overruns, time.monotonic()
@@ -463,8 +464,13 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     rx = (link.received - rx0) / wall
     ticks = len(station.recorder.jitter_ms) - ticks0
     missed, jitter = station.overruns - missed0, station.recorder.jitter_ms[ticks0:]
+    phase = station.sequence.phase
     station._stop.set()
     await asyncio.wait_for(flight, 10.0)
+    if phase != Phase.FORMATION:
+        raise RuntimeError(
+            f"N={n}: the station left the formation phase: {station.sequence.failure}"
+        )
     emitter = stop_emitter(proc)
     return {
         "lat_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else math.nan,

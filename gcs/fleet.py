@@ -21,10 +21,11 @@ from typing import NamedTuple, TypedDict, Unpack
 
 import numpy as np
 
-from gcs import placement
+from gcs import inputs, placement
 from gcs.core import frames
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr
+from gcs.states import StateTable
 from gcs.vehicle import Streams, Vehicle
 
 # Where a vehicle's packets come from: (the link, the remote address, or None on a stream link,
@@ -78,7 +79,9 @@ class Fleet:
         self.n = n
         self.initial_positions = np.asarray(initial_positions, dtype=float)
         self._vehicle_kw = vehicle_kw
+        self.max_position_m = vehicle_kw.get("max_position_m", inputs.MAX_POSITION_M)
         self.slots: list[Vehicle | None] = [None] * n
+        self.states = StateTable.empty(n)  # every vehicle's row, by slot
         self.by_sysid: dict[int, Vehicle] = {}
         self.discovery = sysids is None
         if sysids is not None:
@@ -93,7 +96,7 @@ class Fleet:
         self._params: tuple[int, dict[str, np.ndarray]] | None = None
 
     def _add(self, sysid: int, slot: int) -> Vehicle:
-        vehicle = Vehicle(sysid, slot, **self._vehicle_kw)
+        vehicle = Vehicle(sysid, slot, states=self.states, row=slot, **self._vehicle_kw)
         self.slots[slot] = vehicle
         self.by_sysid[sysid] = vehicle
         return vehicle
@@ -156,25 +159,41 @@ class Fleet:
             self._params = (read, table)
         return self._params[1]
 
+    def take_states(
+        self, slots: np.ndarray, kinds: np.ndarray, values: np.ndarray, now: float
+    ) -> None:
+        """A burst of hot states (:mod:`gcs.mavlink.fastcodec`'s rows: message id ``kinds``,
+        ``values`` (k, 8)) for the vehicles in ``slots``, in arrival order, taken as each
+        vehicle's :meth:`Vehicle.take_state` would take them one by one (the vehicles were
+        heard already): :meth:`gcs.states.StateTable.take` writes the plausible ones in one
+        compiled call; what it leaves goes through ``take_state``, which counts and names what
+        it refuses."""
+        left = self.states.take(slots, kinds, values, now, self.max_position_m)
+        if left.any():
+            for k in np.flatnonzero(left).tolist():
+                self._vehicle(int(slots[k])).take_state(int(kinds[k]), values[k].tolist(), now)
+        if self.states.stale[slots].any():
+            for k in set(slots[~left].tolist()):
+                self._vehicle(k).refresh(now)
+
+    def _vehicle(self, slot: int) -> Vehicle:
+        vehicle = self.slots[slot]
+        assert vehicle is not None, f"slot {slot} has no vehicle"
+        return vehicle
+
     def state(self, now: float) -> FleetState:
-        """Positions, velocities, attitudes (3, N) in the shared ENU frame at time ``now``."""
-        ned_p = np.full((3, self.n), np.nan)
-        ned_v = np.full((3, self.n), np.nan)
-        att = np.full((3, self.n), np.nan)
-        fresh = np.zeros(self.n, dtype=bool)
-        sampled = np.full(self.n, np.nan)
-        known = [v for v in self.slots if v is not None and v.has_state()]
-        if known:  # gathered by column lists: one numpy call per array, not one per vehicle
-            k = [v.slot for v in known]
-            ned_p[:, k] = np.array([v.position_ned for v in known]).T
-            ned_v[:, k] = np.array([v.velocity_ned for v in known]).T
-            att[:, k] = np.array([v.attitude_ned for v in known]).T
-            fresh[k] = [not v.stale for v in known]
-            sampled[k] = [v.position_at for v in known]
+        """Positions, velocities, attitudes (3, N) in the shared ENU frame at time ``now``: the
+        state table's rows with both a position and an attitude (NaN for the others)."""
+        table = self.states
+        known = table.known()
+        nan = np.nan
+        ned_p = np.where(known[:, None], table.p, nan).T
+        ned_v = np.where(known[:, None], table.v, nan)
+        att = np.where(known[:, None], table.eta, nan)
         p = placement.to_shared(ned_p, self.offsets)
-        v = frames.enu_ned(ned_v.T).T
-        eta = frames.euler_enu_ned(att.T).T
-        return FleetState(p, v, eta, fresh, sampled)
+        v = frames.enu_ned(ned_v).T
+        eta = frames.euler_enu_ned(att).T
+        return FleetState(p, v, eta, known & ~table.stale, np.where(known, table.p_at, nan))
 
 
 def _where(path: Path) -> str:

@@ -8,7 +8,9 @@ The bounds are generous for any multirotor PX4 flies and tight enough that nothi
 drive the law or the safety layer into overflow. docs/security.md lists them.
 
 Each check returns None for a plausible value, else the rejection kind (a short fixed string:
-the counters stay bounded whatever arrives).
+the counters stay bounded whatever arrives). A burst of hot states is screened by the same
+checks compiled (gcs.states.StateTable.take); what that screen refuses comes here, one value
+at a time, to be named.
 """
 
 from __future__ import annotations

@@ -238,9 +238,9 @@ class Sequence:
 
     def warm_up(self) -> None:
         """Run the law, the safety layer and the thrust inversion once on the initial positions,
-        so numba compiles them (seconds on a cold cache) before any link opens: compiled in the
-        first setpoint or formation tick they would stall the event loop past PX4's
-        offboard-loss timeout."""
+        and the state table's burst writer on nothing, so numba compiles them (seconds on a cold
+        cache) before any link opens: compiled in the first setpoint or formation tick they
+        would stall the event loop past PX4's offboard-loss timeout."""
         n = self.fleet.n
         p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
         zero = np.zeros_like(p)
@@ -249,6 +249,7 @@ class Sequence:
         self.guard.apply(cmd.accel, p, zero, active, ~active, None, np.zeros(n))
         self.guard.close, self.guard.outside, self.guard.breached = False, set(), set()
         self.formation.reset()
+        self.fleet.states.warm_up()
 
     # ------------------------------------------------------------------ the machine
     def tick(self, now: float) -> Tick:

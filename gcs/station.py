@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 from rich.console import Console
 from rich.live import Live
@@ -39,6 +40,7 @@ from gcs.digest import Digest, Line
 from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr, Message, Tlog
+from gcs.mavlink.fastcodec import HotStates
 from gcs.mavlink.link import Link
 from gcs.mavlink.packer import Batch
 from gcs.mavlink.urls import parse_url
@@ -161,14 +163,29 @@ class Station:
             vehicle.handle(msg, self.clock.now())
             self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
 
-    def _on_state(
-        self, link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: Addr
-    ) -> None:
-        """A state the link decoded compiled (LOCAL_POSITION_NED, ATTITUDE): as a message."""
-        vehicle = self._admit(link, sysid, False, addr)
-        if vehicle is not None:
-            self.clock.observe_ms(values[0])
-            vehicle.take_state(msgid, values, self.clock.now())
+    def _on_states(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
+        """A burst's LOCAL_POSITION_NED and ATTITUDE, decoded compiled: each vehicle admitted
+        once for its path (every dropped state counted, as one by one), the vehicle clock fed
+        every sample, and the states taken by the fleet at once (gcs.fleet.Fleet.take_states)."""
+        keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
+        admitted = {key: self._admit(link, key[0], False, key[1]) for key in dict.fromkeys(keys)}
+        if None in admitted.values():  # rare: a spoofer, a vehicle before its heartbeat
+            for key, count in Counter(k for k in keys if admitted[k] is None).items():
+                for _ in range(count - 1):
+                    self._admit(link, key[0], False, key[1])
+        rows = [j for j, key in enumerate(keys) if admitted[key] is not None]
+        if not rows:
+            return
+        observe = self.clock.observe_ms
+        for t_ms in hot.values[rows, 0].tolist():
+            observe(t_ms)
+        now = self.clock.now()
+        vehicles = [v for v in admitted.values() if v is not None]
+        for vehicle in vehicles:
+            vehicle.heard(now)
+        slots = np.array([v.slot for v in (admitted[keys[j]] for j in rows) if v is not None])
+        self.fleet.take_states(slots, hot.kind[rows], hot.values[rows], now)
+        for vehicle in vehicles:
             if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
                 self._flush_vehicle(vehicle)
 
@@ -311,7 +328,7 @@ class Station:
                     signing_key=self.options.signing_key,
                     tlog=self.tlog,
                     wanted=HANDLED_IDS,
-                    on_state=self._on_state,
+                    on_states=self._on_states,
                 )
                 self.links.append(await link.open())
             with contextlib.suppress(NotImplementedError, RuntimeError):

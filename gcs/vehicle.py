@@ -44,6 +44,7 @@ from gcs import inputs
 from gcs.core import frames
 from gcs.mavlink import px4
 from gcs.mavlink.codec import GCS_SYSTEM_ID
+from gcs.states import StateTable
 
 Message: TypeAlias = mavlink.MAVLink_message
 Level = Literal["detail", "info", "warning", "error"]  # detail: the event log only (gcs.digest)
@@ -114,11 +115,9 @@ class Vehicle:
     system_status: int | None = None
     prearm_ok: bool | None = None
     landed_state: px4.LandedState | None = None
-    position_ned: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    velocity_ned: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    attitude_ned: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
-    position_at: float | None = None
-    attitude_at: float | None = None
+    # Its row of the fleet's state table (gcs.states; a vehicle of its own has a table of one).
+    states: StateTable = field(default_factory=lambda: StateTable.empty(1))
+    row: int = 0
     origin: tuple[float, float, float] | None = None
     origin_source: str | None = None
     hover_thrust: float | None = None  # MPC_THR_HOVER once read (attitude setpoints need it)
@@ -135,7 +134,6 @@ class Vehicle:
     released: bool = False
     lost: bool = False  # silent for lost_after_s (any phase); cleared when heard again
     lost_events: int = 0
-    stale: bool = False
     stale_events: int = 0
 
     _pending: deque[_Pending] = field(default_factory=deque)
@@ -146,6 +144,37 @@ class Vehicle:
     _connected: bool = False
     # A position that jumped: where it jumped to, when, and how many samples since agree with it.
     _jump: tuple[tuple[float, float, float], float, int] | None = None
+
+    # ------------------------------------------------------------------ the state, in its table
+    @property
+    def position_ned(self) -> np.ndarray:
+        return self.states.p[self.row]
+
+    @property
+    def velocity_ned(self) -> np.ndarray:
+        return self.states.v[self.row]
+
+    @property
+    def attitude_ned(self) -> np.ndarray:
+        return self.states.eta[self.row]
+
+    @property
+    def position_at(self) -> float | None:
+        t = float(self.states.p_at[self.row])
+        return None if math.isnan(t) else t
+
+    @property
+    def attitude_at(self) -> float | None:
+        t = float(self.states.eta_at[self.row])
+        return None if math.isnan(t) else t
+
+    @property
+    def stale(self) -> bool:
+        return bool(self.states.stale[self.row])
+
+    @stale.setter
+    def stale(self, value: bool) -> None:
+        self.states.stale[self.row] = value
 
     # ------------------------------------------------------------------ derived state
     @property
@@ -166,14 +195,14 @@ class Vehicle:
         return math.inf if self.last_heard is None else now - self.last_heard
 
     def has_state(self) -> bool:
-        return self.position_at is not None and self.attitude_at is not None
+        return not math.isnan(self.states.p_at[self.row] + self.states.eta_at[self.row])
 
     def state_age(self, now: float) -> float:
         """Seconds since the older of the last position and attitude (inf before both): the one
         measure of staleness, for the graph (``stale_after_s``) and the blind brake alike."""
-        if self.position_at is None or self.attitude_at is None:
+        if not self.has_state():
             return math.inf
-        return now - min(self.position_at, self.attitude_at)
+        return now - min(float(self.states.p_at[self.row]), float(self.states.eta_at[self.row]))
 
     def ack(self, command: int) -> px4.AckResult | None:
         """The last COMMAND_ACK result for ``command``, None while unanswered."""
@@ -205,7 +234,7 @@ class Vehicle:
 
     def handle(self, msg: Message, now: float) -> None:
         """Update the state from one message this vehicle sent."""
-        self._heard(now)
+        self.heard(now)
         handler = _HANDLERS.get(msg.get_type())
         if handler is not None:
             handler(self, msg, now)
@@ -214,7 +243,7 @@ class Vehicle:
         """A LOCAL_POSITION_NED or ATTITUDE as :mod:`gcs.mavlink.fastcodec` decoded it
         (time_boot_ms, then the message's fields in order), taken as :meth:`handle` takes the
         message."""
-        self._heard(now)
+        self.heard(now)
         if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             self._local_state(
                 (values[1], values[2], values[3]), (values[4], values[5], values[6]), now
@@ -222,7 +251,8 @@ class Vehicle:
         elif msgid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             self._attitude((values[1], values[2], values[3]), now)
 
-    def _heard(self, now: float) -> None:
+    def heard(self, now: float) -> None:
+        """Anything at all came from it (its link is alive)."""
         self.last_heard = now
         if self.lost:
             self.lost = False
@@ -275,10 +305,11 @@ class Vehicle:
             return
         if self.position_at is not None and not self._reachable(position, now):
             return
-        self.position_ned = np.array(position)
-        self.velocity_ned = np.array(velocity)
-        self.position_at = now
-        self._refresh(now)
+        states, row = self.states, self.row
+        states.p[row] = position
+        states.v[row] = velocity
+        states.p_at[row] = now
+        self.refresh(now)
 
     def _reachable(self, position: tuple[float, float, float], now: float) -> bool:
         """Whether ``position`` is where the vehicle can be by now. A jump is refused unless
@@ -290,28 +321,34 @@ class Vehicle:
             float(self.position_ned[2]),
         )
         if inputs.reachable(last, position, now - self.position_at) is None:
-            self._jump = None
+            self._set_jump(None)
             return True
         if self._jump is not None:
             where, at, count = self._jump
             if inputs.reachable(where, position, now - at) is None:
                 if count + 1 >= inputs.JUMP_CONFIRM_SAMPLES:
-                    self._jump = None
+                    self._set_jump(None)
                     self._note(
                         "warning",
                         f"position estimate moved {math.dist(last, position):.1f} m at once "
                         f"(an estimator reset?); taken after {count + 1} agreeing samples",
                     )
                     return True
-                self._jump = (position, now, count + 1)
+                self._set_jump((position, now, count + 1))
                 return False
-        self._jump = (position, now, 1)
+        self._set_jump((position, now, 1))
         self._reject(
             "implausible jump",
             f"LOCAL_POSITION_NED {math.dist(last, position):.1f} m from the last one "
             f"{now - self.position_at:.2f} s earlier",
         )
         return False
+
+    def _set_jump(self, jump: tuple[tuple[float, float, float], float, int] | None) -> None:
+        """The jump being confirmed; the state table knows there is one (a burst then leaves
+        this vehicle's positions to :meth:`take_state`, one by one)."""
+        self._jump = jump
+        self.states.jumping[self.row] = jump is not None
 
     def _on_attitude(self, msg: Message, now: float) -> None:
         self._attitude((float(msg.roll), float(msg.pitch), float(msg.yaw)), now)
@@ -321,9 +358,9 @@ class Vehicle:
         if kind is not None:
             self._reject(kind, f"ATTITUDE {angles}")
             return
-        self.attitude_ned = np.array(angles)
-        self.attitude_at = now
-        self._refresh(now)
+        self.states.eta[self.row] = angles
+        self.states.eta_at[self.row] = now
+        self.refresh(now)
 
     def _geodetic(
         self, name: str, lat: int, lon: int, alt: int
@@ -427,7 +464,8 @@ class Vehicle:
         have = self.origin_source
         return have is not None and _ORIGIN_RANK.index(source) < _ORIGIN_RANK.index(have)
 
-    def _refresh(self, now: float) -> None:
+    def refresh(self, now: float) -> None:
+        """A state was taken into its row: fresh again if it had gone stale."""
         if self.stale and self.has_state():
             self.stale = False
             self._note("info", "state fresh again")

@@ -42,9 +42,10 @@ from gcs.mavlink.urls import Endpoint
 log = logging.getLogger(__name__)
 
 OnMessage = Callable[["Link", Message, Addr], None]
-# (link, message id, sysid, compid, values, addr) of a hot state (gcs.mavlink.fastcodec): values
-# are time_boot_ms then the message's fields, in HotStates.values' order.
-OnState = Callable[["Link", int, int, int, list[float], Addr], None]
+# (link, states, addrs) of a burst's hot states (gcs.mavlink.fastcodec.HotStates: ids (k, 4) frame,
+# message id, sysid, compid; values (k, 8) time_boot_ms then the message's fields), in arrival
+# order, and the address each came from.
+OnStates = Callable[["Link", fastcodec.HotStates, list[Addr]], None]
 
 MAX_PEERS = 256
 
@@ -64,7 +65,7 @@ class Link:
         system_id: int = GCS_SYSTEM_ID,
         component_id: int = GCS_COMPONENT_ID,
         wanted: frozenset[int] | None = None,
-        on_state: OnState | None = None,
+        on_states: OnStates | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.on_message = on_message
@@ -80,13 +81,13 @@ class Link:
         self.malformed = 0  # rejected chunks: garbage runs, bad CRCs or signatures, truncations
         self.rejections = RejectionLog()  # which signing rejections get a log line
         self._signing_hinted: set[Addr] = set()  # peers told they sign while we have no key
-        # Message ids handed on (None: all); with ``on_state`` the hot ones go there, decoded
+        # Message ids handed on (None: all); with ``on_states`` the hot ones go there, decoded
         # compiled, and clean datagrams skip pymavlink for all else (:meth:`received_datagrams`).
         self.wanted = wanted
-        self.on_state = on_state
+        self.on_states = on_states
         self._fast = (
             wanted is not None
-            and on_state is not None
+            and on_states is not None
             and signing_key is None
             and not self.carrier.stream
         )
@@ -145,43 +146,51 @@ class Link:
     def received_datagrams(self, batch: list[tuple[bytes, Addr]]) -> None:
         """A burst of datagrams the carrier read, in order, as :meth:`received_bytes` takes each.
 
-        On a fast link (a wanted set and ``on_state``, no key, datagrams) the burst is split and
+        On a fast link (a wanted set and ``on_states``, no key, datagrams) the burst is split and
         checked in one compiled call (:func:`gcs.mavlink.fastcodec.decode_datagrams`). In a
         clean datagram (every frame valid and unsigned: every datagram of a healthy link) the
-        wanted hot states go to ``on_state`` without a message object, the other wanted
-        messages through pymavlink, the rest nowhere: counted and kept in the tlog. Any other
-        datagram is left to pymavlink whole, so that anything odd is decoded, counted and
-        logged exactly as on a link without this path."""
+        wanted hot states are collected for one ``on_states`` call at the end of the burst,
+        without a message object; the other wanted messages go through pymavlink as they come;
+        the rest nowhere: counted and kept in the tlog. Any other datagram is left to pymavlink
+        whole, so that anything odd is decoded, counted and logged exactly as on a link without
+        this path. (So within one burst a vehicle's states are taken after its other messages:
+        a burst is one wake-up's worth, a few milliseconds at most.)"""
         if not self._fast:
             for data, addr in batch:
                 self.received_bytes(data, addr)
             return
-        assert self.wanted is not None and self.on_state is not None
-        wanted, on_state, tlog = self.wanted, self.on_state, self.tlog
+        assert self.wanted is not None and self.on_states is not None
+        wanted, tlog = self.wanted, self.tlog
         joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
-        hot = dict(zip(found.hot.frame.tolist(), found.hot.values.tolist(), strict=True))
-        chunks = found.frames.rows[:5].T.tolist()  # offset, length, msgid, sysid, compid
+        hot_row = dict(zip(found.hot.frame.tolist(), range(len(found.hot.ids)), strict=True))
+        chunks = found.frames.rows[:3].T.tolist()  # offset, length, msgid
         first = np.searchsorted(found.datagram, np.arange(len(batch) + 1)).tolist()
+        taken: list[int] = []  # rows of found.hot handed on
+        addrs: list[Addr] = []
         for d, ((data, addr), clean) in enumerate(zip(batch, found.clean.tolist(), strict=True)):
             if not clean:
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
                 continue
             codec = self._codec(addr)  # the peer is heard (and the least recently heard kept)
             for c in range(first[d], first[d + 1]):
-                offset, length, msgid, sysid, compid = chunks[c]
+                offset, length, msgid = chunks[c]
                 if msgid not in wanted:
                     self.received += 1
                     self.ignored += 1
                     if tlog is not None:
                         tlog.write(joined[offset : offset + length])
-                elif c in hot:
+                elif c in hot_row:
                     self.received += 1
                     if tlog is not None:
                         tlog.write(joined[offset : offset + length])
-                    on_state(self, msgid, sysid, compid, hot[c], addr)
+                    taken.append(hot_row[c])
+                    addrs.append(addr)
                 else:
                     packet = joined[offset : offset + length]
                     self._hand_on(*codec.decode(packet), addr, length)
+        if taken:
+            hot = found.hot
+            self.on_states(self, fastcodec.HotStates(hot.ids[taken], hot.values[taken]), addrs)
 
     def _hand_on(self, messages: list[Message], errors: list[str], addr: Addr, size: int) -> None:
         if errors:

@@ -26,6 +26,7 @@ from gcs.mavlink.codec import (
     signing_rejection,
     signing_timestamp,
 )
+from gcs.mavlink.fastcodec import HotStates
 from gcs.mavlink.link import Link
 from gcs.mavlink.urls import Endpoint, LinkError, parse_url
 from gcs.vehicle import Vehicle
@@ -498,10 +499,11 @@ STATE_FIELDS = {
 async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unparsed(
     tmp_path: Path,
 ) -> None:
-    """With a wanted set and on_state (gcs.mavlink.fastcodec): the hot states go to on_state
-    with pymavlink's values, bit for bit; other wanted messages as pymavlink objects, in order;
-    unwanted ones counted and kept in the tlog; a datagram with anything odd in it takes the
-    pymavlink path whole and is reported as before."""
+    """With a wanted set and on_states (gcs.mavlink.fastcodec): the hot states go to on_states
+    with pymavlink's values, bit for bit, in order; other wanted messages as pymavlink objects,
+    in order; unwanted ones counted and kept in the tlog; a datagram with anything odd in it
+    takes the pymavlink path whole and is reported as before. (A burst's states are handed on
+    after its other messages, so the two kinds are each in order, not interleaved.)"""
     port = free_port()
     got: list[tuple[str, int, int, list[float]]] = []
     arrived = asyncio.Event()
@@ -510,17 +512,19 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         got.append((msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), []))
         arrived.set()
 
-    def on_state(
-        link: Link, msgid: int, sysid: int, compid: int, values: list[float], addr: object
-    ) -> None:
-        got.append((mavlink.mavlink_map[msgid].msgname, sysid, compid, values))
+    def on_states(link: Link, hot: HotStates, addrs: list[tuple[str, int]]) -> None:
+        assert len(addrs) == len(hot.ids) and set(addrs) == {sock.getsockname()}
+        for (_, msgid, sysid, compid), values in zip(
+            hot.ids.tolist(), hot.values.tolist(), strict=True
+        ):
+            got.append((mavlink.mavlink_map[msgid].msgname, sysid, compid, values))
         arrived.set()
 
     ids = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE")
     wanted = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in ids)
     tlog = Tlog(tmp_path / "t.tlog")
     url = parse_url(f"udpin://127.0.0.1:{port}")
-    gcs = await Link(url, on_message, tlog=tlog, wanted=wanted, on_state=on_state).open()
+    gcs = await Link(url, on_message, tlog=tlog, wanted=wanted, on_states=on_states).open()
     lpn = mavlink.MAVLink_local_position_ned_message(1234, 1.5, -2.25, -3.1, 0.1, 0.0, -0.7)
     att = mavlink.MAVLink_attitude_message(1250, 0.01, -0.02, 3.1, 0.0, 0.0, 0.0)  # trimmed zeros
     packets = [raw_packet(m, sysid=3) for m in (lpn, heartbeat(), highres_imu(), att)]
@@ -528,6 +532,7 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
     corrupt = bytearray(packets[0])
     corrupt[-1] ^= 0xFF
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
     try:
         for data in (*packets, bundle, bytes(corrupt) + packets[3]):
             sock.sendto(data, ("127.0.0.1", port))
@@ -538,6 +543,13 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         reference = PeerCodec(255, 190)
         expected = [m for data in (*packets, bundle, packets[3]) for m in reference.decode(data)[0]]
         expected = [m for m in expected if m.get_type() in ids]
+        # Each kind in order: the states (decoded compiled) and the messages (pymavlink).
+        got = [g for g in got if g[3]] + [g for g in got if not g[3]]
+        from_pymavlink = [m.get_type() == "HEARTBEAT" for m in expected]
+        from_pymavlink[-1] = True  # the state beside the corrupt frame
+        expected = [m for m, slow in zip(expected, from_pymavlink, strict=True) if not slow] + [
+            m for m, slow in zip(expected, from_pymavlink, strict=True) if slow
+        ]
         assert [g[0] for g in got] == [m.get_type() for m in expected]
         for (kind, sysid, compid, values), msg in zip(got, expected, strict=True):
             assert (sysid, compid) == (msg.get_srcSystem(), msg.get_srcComponent())
