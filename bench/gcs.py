@@ -84,7 +84,7 @@ sys.path.insert(0, str(ROOT))
 
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
-from gcs.mavlink import px4  # noqa: E402
+from gcs.mavlink import packer, px4  # noqa: E402
 from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
@@ -99,6 +99,7 @@ SLOTS = 10  # the emitter's 20 ms period in 2 ms slots; a vehicle sends in slot 
 CYCLE_TICKS = 100  # 2 s: every stream of both sets (0.5 Hz the slowest) comes round once
 EMITTER_ADDR = ("127.0.0.1", 14580)  # where the tick-cost decoder pretends the datagrams come from
 WARM_UP_S = 1.0  # ticks before the latency run measures
+STAMP_PER_S = 1e4  # the emitter's LOCAL_POSITION_NED time_boot_ms: time.monotonic() in 0.1 ms
 BEHIND = 0.9  # emitter_rate_ratio below this: a warning row
 
 
@@ -354,7 +355,23 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
 def emit(n: int, port: int, seconds: float, streams: str) -> None:
     """The emitter process: every vehicle's streams to 127.0.0.1:port through one socket, until
     ``seconds`` pass or SIGTERM; then one JSON line on stdout: its achieved rate and CPU."""
-    slots = schedule(ring_mission(n), streams)
+    mission = ring_mission(n)
+    slots = schedule(mission, streams)
+    # LOCAL_POSITION_NED is stamped as it goes (time_boot_ms: time.monotonic() in 0.1 ms, see
+    # STAMP_PER_S): the GCS measures its latency from the send. It goes at 50 Hz, so each slot's
+    # vehicles send theirs every period: one batch of rows per slot, framed at send time.
+    positions = {p["LOCAL_POSITION_NED"] for p in vehicle_packets(mission, streams)}
+    slots = [[d for d in slot if d not in positions] for slot in slots]
+    stamped: list[tuple[packer.Batch, list[int]]] = []
+    heights = dict(zip(mission.sysids(), mission.initial_positions[:, 2].tolist(), strict=True))
+    for s in range(SLOTS):
+        sysids = [i for i in mission.sysids() if i % SLOTS == s]
+        rows = packer.rows(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, len(sysids))
+        for k, sysid in enumerate(sysids):
+            rows[k] = packer.batch_of(plausible_message("LOCAL_POSITION_NED", heights[sysid])).rows[
+                0
+            ]
+        stamped.append((packer.Batch(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rows), sysids))
     stop = False
 
     def on_term(signum: int, frame: Any) -> None:
@@ -371,7 +388,10 @@ def emit(n: int, port: int, seconds: float, streams: str) -> None:
     sent = failed = k = 0
     t0, cpu0 = time.monotonic(), time.process_time()
     while not stop and time.monotonic() - t0 < seconds:
-        for data in slots[k % len(slots)]:
+        batch, sysids = stamped[k % SLOTS]
+        batch.rows["time_boot_ms"] = int(time.monotonic() * STAMP_PER_S) & 0xFFFFFFFF
+        packets = packer.packets(batch, [k & 0xFF] * len(sysids), sysids, 1)
+        for data in packets + slots[k % len(slots)]:
             try:
                 send(data)
                 sent += 1
@@ -432,9 +452,12 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
 
     def timed_states(link: Link, hot: HotStates, addrs: list[Addr]) -> None:
         on_states(link, hot, addrs)
-        now = time.monotonic()
         positions = hot.kind == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-        arrived.update(dict.fromkeys(hot.sysid[positions].tolist(), now))
+        now = int(time.monotonic() * STAMP_PER_S)
+        # The emitter's send time, from its stamp (wrapped at 32 bits, as the field is).
+        ago = (now - hot.values[positions, 0].astype(np.int64)) % (1 << 32)
+        sent_at = (now - ago) / STAMP_PER_S
+        arrived.update(zip(hot.sysid[positions].tolist(), sent_at.tolist(), strict=True))
 
     def timed_flush() -> None:
         flush()

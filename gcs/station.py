@@ -141,6 +141,7 @@ class Station:
             options.log_dir, mission.name, options.command, self.rate_hz, self.fleet
         )
         self.links: list[Link] = []
+        self._paced: list[Link] = []  # read once a tick (Link.pace), not on arrival
         self.routes: dict[int, tuple[Link, Addr]] = {}
         self.tlog: Tlog | None = None
         self.events: IO[str] | None = None  # every notice and step, as it came
@@ -168,7 +169,7 @@ class Station:
         once for its path (every dropped state counted, as one by one), the vehicle clock fed
         every sample, and the states taken by the fleet at once (gcs.fleet.Fleet.take_states)."""
         keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
-        admitted = {key: self._admit(link, key[0], False, key[1]) for key in dict.fromkeys(keys)}
+        admitted = {key: self._admit_state(link, *key) for key in dict.fromkeys(keys)}
         if None in admitted.values():  # rare: a spoofer, a vehicle before its heartbeat
             for key, count in Counter(k for k in keys if admitted[k] is None).items():
                 for _ in range(count - 1):
@@ -188,6 +189,15 @@ class Station:
         for vehicle in vehicles:
             if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
                 self._flush_vehicle(vehicle)
+
+    def _admit_state(self, link: Link, sysid: int, addr: Addr) -> Vehicle | None:
+        """:meth:`_admit` of a state (not a heartbeat): at once for a vehicle on the path it is
+        pinned to (every state of a healthy flight; its route is already that path)."""
+        if self.plan is None:
+            path = (link, None if link.carrier.stream else addr)
+            if self.fleet.paths.get(sysid) == path and self.routes.get(sysid) == (link, addr):
+                return self.fleet.by_sysid[sysid]
+        return self._admit(link, sysid, False, addr)
 
     def _admit(self, link: Link, sysid: int, is_autopilot: bool, addr: Addr) -> Vehicle | None:
         """The vehicle a message from ``sysid`` at ``addr`` is for, or None (dropped, counted:
@@ -263,7 +273,8 @@ class Station:
         for batch in self.sequence.drain():
             self._send_batch(batch)
         for vehicle in self.fleet.vehicles:
-            self._flush_vehicle(vehicle)
+            if vehicle.has_news():
+                self._flush_vehicle(vehicle)
         now = self.clock.now()
         self._show(self.digest.due(now))
         if self.sequence.messages:
@@ -290,6 +301,21 @@ class Station:
             for msg in vehicle.stream_restores():
                 vehicle.send(msg)
             self._flush_vehicle(vehicle)
+
+    def _read_paced(self, on_time: bool) -> None:
+        """Take what the paced links hold (gcs.mavlink.datagrams: one wake-up a tick). A link
+        whose period's traffic, on a tick on time, fills half of what its kernel buffer holds
+        goes back to reading on arrival: the buffer would drop datagrams before the next tick."""
+        for link in list(self._paced):
+            count, capacity = link.read_now()
+            if on_time and count > capacity // 2:
+                link.pace(False)
+                self._paced.remove(link)
+                self.console.print(
+                    f"[yellow]{link.endpoint.url}: {count} datagrams in one period, more than half "
+                    f"of what its receive buffer holds (~{capacity}); reading them on arrival "
+                    "(a larger net.core.rmem_max lets the GCS read once a tick)[/]"
+                )
 
     def _heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
@@ -331,6 +357,8 @@ class Station:
                     on_states=self._on_states,
                 )
                 self.links.append(await link.open())
+            if not self.options.vehicle_clock:  # a vehicle clock only moves as states come in
+                self._paced = [link for link in self.links if link.pace(True)]
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(signal.SIGINT, self._interrupt)
             await self._schedule()
@@ -394,6 +422,7 @@ class Station:
         with live if show else contextlib.nullcontext():
             while not self._stop.is_set() and not self.sequence.finished:
                 jitter_ms = await self.clock.wait_until(k * period)
+                self._read_paced(on_time=jitter_ms < 500.0 * period)
                 now = self.clock.now()
                 if now >= next_heartbeat:
                     next_heartbeat = now + HEARTBEAT_PERIOD_S

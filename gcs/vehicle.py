@@ -200,9 +200,13 @@ class Vehicle:
     def state_age(self, now: float) -> float:
         """Seconds since the older of the last position and attitude (inf before both): the one
         measure of staleness, for the graph (``stale_after_s``) and the blind brake alike."""
-        if not self.has_state():
+        position_at, attitude_at = (
+            float(self.states.p_at[self.row]),
+            float(self.states.eta_at[self.row]),
+        )
+        if math.isnan(position_at + attitude_at):
             return math.inf
-        return now - min(float(self.states.p_at[self.row]), float(self.states.eta_at[self.row]))
+        return now - min(position_at, attitude_at)
 
     def ack(self, command: int) -> px4.AckResult | None:
         """The last COMMAND_ACK result for ``command``, None while unanswered."""
@@ -612,7 +616,7 @@ class Vehicle:
                 self.commanded = False
                 self.released = True
             self._note("error", f"link lost (nothing heard for {self.lost_after_s:g} s)")
-        if self.has_state() and self.state_age(now) > self.stale_after_s and not self.stale:
+        if not self.stale and self.state_age(now) > self.stale_after_s and self.has_state():
             self.stale = True
             self.stale_events += 1
             self._note("warning", f"state stale (no position/attitude for {self.stale_after_s} s)")

@@ -93,6 +93,15 @@ class _Carrier:
     def send(self, packet: bytes, target: Addr) -> bool:
         raise NotImplementedError
 
+    def pace(self, paced: bool) -> bool:
+        """Read only when told (:meth:`read_now`) if ``paced``; False if this carrier cannot
+        (a byte stream: it reads as bytes come, and a split packet waits for its rest)."""
+        return False
+
+    def read_now(self) -> tuple[int, int]:
+        """(datagrams read and delivered now, about how many the kernel buffer holds)."""
+        return 0, 0
+
     def close(self) -> None:
         raise NotImplementedError
 
@@ -132,6 +141,17 @@ class _Datagrams(_Carrier):
 
     def send(self, packet: bytes, target: Addr) -> bool:
         return self.socket is not None and self.socket.send(packet, target)
+
+    def pace(self, paced: bool) -> bool:
+        if self.socket is None or not self.socket.can_pace:
+            return False
+        self.socket.pace(paced)
+        return True
+
+    def read_now(self) -> tuple[int, int]:
+        if self.socket is None:
+            return 0, 0
+        return self.socket.read_now(), self.socket.buffer_datagrams
 
     def close(self) -> None:
         if self.socket is not None:

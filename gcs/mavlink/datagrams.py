@@ -15,6 +15,14 @@ iteration per datagram was a fifth of the station's CPU. The socket is watched w
 40 us each, most of the station's CPU at 8 vehicles, whose bursts are one vehicle's two
 states). A loop without readiness callbacks (the Windows proactor) gets the
 ``sock_recvfrom`` reader instead.
+
+The station may *pace* a socket (:meth:`DatagramSocket.pace`): no readiness callback at all,
+every datagram read at the start of each control tick (:meth:`DatagramSocket.read_now`). A state
+is only used at the next tick, so none is used later; each wake-up of a Python process costs
+far more than its work (cold caches: about 200 us of CPU to take one vehicle's two states,
+against 35 us in a tight loop), and a fleet that sends at its own times wakes the station once
+per datagram or two. Pacing is the station's decision (gcs.station: it needs the kernel's
+buffer to hold a period's traffic).
 """
 
 from __future__ import annotations
@@ -32,6 +40,9 @@ MAX_DATAGRAM = 65535
 # Receive buffer asked of the kernel (it caps the request at net.core.rmem_max): Linux's default
 # (208 KiB) holds about 256 small datagrams, half of one 20 ms burst from 254 vehicles.
 RECEIVE_BUFFER = 4 << 20
+# What one small datagram (a MAVLink packet) takes of a receive buffer on Linux: the packet, its
+# socket buffer and bookkeeping (208 KiB hold about 256 of them).
+DATAGRAM_FOOTPRINT = 832
 
 
 class DatagramSocket:
@@ -53,6 +64,7 @@ class DatagramSocket:
         self.wakeups = 0  # reads that found datagrams: datagrams / wakeups is the batch size
         self._reader: asyncio.Task[None] | None = None  # without add_reader (proactor)
         self._loop: asyncio.AbstractEventLoop | None = None  # watching the socket (add_reader)
+        self.paced = False  # read by its owner (read_now), not on readiness
 
     @classmethod
     async def open(
@@ -95,6 +107,44 @@ class DatagramSocket:
         """The bound local port (useful after binding port 0)."""
         assert self.sock is not None, "port of a socket not open"
         return int(self.sock.getsockname()[1])
+
+    @property
+    def can_pace(self) -> bool:
+        """Whether :meth:`pace` may take reading over (a loop with readiness callbacks)."""
+        return self._loop is not None
+
+    def pace(self, paced: bool) -> None:
+        """``paced``: no reading on readiness; the owner reads with :meth:`read_now` (once a
+        control tick: one wake-up a period where every burst cost one). Unpaced: as opened."""
+        sock, loop = self.sock, self._loop
+        if sock is None or loop is None or paced == self.paced:
+            return
+        self.paced = paced
+        if paced:
+            loop.remove_reader(sock.fileno())
+        else:
+            loop.add_reader(sock.fileno(), self._readable, sock)
+
+    def read_now(self) -> int:
+        """Read and deliver everything the socket holds, in batches of up to BATCH; returns how
+        many datagrams (for the owner's check that a period's worth fits the kernel's buffer)."""
+        count = 0
+        while self.sock is not None:
+            batch = self._drain(self.sock, [])
+            if not batch:
+                break
+            count += len(batch)
+            self.wakeups += 1
+            self._deliver(batch)
+        return count
+
+    @property
+    def buffer_datagrams(self) -> int:
+        """About how many small datagrams the kernel's receive buffer holds (its SO_RCVBUF over
+        a small datagram's footprint, :data:`DATAGRAM_FOOTPRINT`); 0 once closed."""
+        if self.sock is None:
+            return 0
+        return self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // DATAGRAM_FOOTPRINT
 
     def _readable(self, sock: socket.socket) -> None:
         """The socket holds datagrams: up to BATCH of them, then the loop's other callbacks
@@ -176,7 +226,7 @@ class DatagramSocket:
         loop, self._loop = self._loop, None
         if sock is None:
             return
-        if loop is not None and not loop.is_closed():
+        if loop is not None and not loop.is_closed() and not self.paced:
             loop.remove_reader(sock.fileno())  # the loop forgets the descriptor before it closes
         if reader is None or reader.done():
             sock.close()

@@ -167,11 +167,14 @@ class Link:
         first = np.searchsorted(found.datagram, np.arange(len(batch) + 1)).tolist()
         taken: list[int] = []  # rows of found.hot handed on
         addrs: list[Addr] = []
+        codecs: dict[Addr, PeerCodec] = {}  # each peer looked up (and kept heard) once a burst
         for d, ((data, addr), clean) in enumerate(zip(batch, found.clean.tolist(), strict=True)):
             if not clean:
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
                 continue
-            codec = self._codec(addr)  # the peer is heard (and the least recently heard kept)
+            codec = codecs.get(addr)
+            if codec is None:
+                codec = codecs[addr] = self._codec(addr)
             for c in range(first[d], first[d + 1]):
                 offset, length, msgid = chunks[c]
                 if msgid not in wanted:
@@ -268,12 +271,11 @@ class Link:
         if self.signing_key is not None or self.carrier.stream:
             return sum(self.send(m, a) for m, a in zip(packer.messages(batch), addrs, strict=True))
         targets = [self.carrier.target(addr) for addr in addrs]
-        seqs = [self._codec(t).take_seq() if t is not None else 0 for t in targets]
-        data, ends = packer.frames(batch, seqs, self.system_id, self.component_id)
-        send, tlog, sent, start = self.carrier.send, self.tlog, 0, 0
-        for target, end in zip(targets, ends, strict=True):
-            packet = data[start:end]
-            start = end
+        codecs = {t: self._codec(t) for t in dict.fromkeys(targets) if t is not None}
+        seqs = [codecs[t].take_seq() if t is not None else 0 for t in targets]
+        send, tlog, sent = self.carrier.send, self.tlog, 0
+        packets = packer.packets(batch, seqs, self.system_id, self.component_id)
+        for target, packet in zip(targets, packets, strict=True):
             if target is None or not send(packet, target):
                 continue
             if tlog is not None:
@@ -281,6 +283,16 @@ class Link:
             sent += 1
         self.sent += sent
         return sent
+
+    def pace(self, paced: bool) -> bool:
+        """Read only at :meth:`read_now` (``paced``), or as datagrams come; False if the carrier
+        cannot be paced (TCP, serial, a proactor loop)."""
+        return self.carrier.pace(paced)
+
+    def read_now(self) -> tuple[int, int]:
+        """Take everything waiting now (a paced link): (datagrams read, about how many the
+        kernel's buffer holds)."""
+        return self.carrier.read_now()
 
     def close(self) -> None:
         self.carrier.close()

@@ -18,6 +18,7 @@ API::
 
     batch = Batch(msgid, rows(msgid, n))   # zeroed rows; fill columns by field name
     data, ends = frames(batch, seqs, sysid, compid)   # frame k is data[ends[k-1]:ends[k]]
+    packets(batch, seqs, sysid, compid)     # the same, one bytes object per frame
     messages(batch)                         # the same rows as pymavlink message objects
     batch_of(msg)                           # one pymavlink message as a one-row Batch
 """
@@ -90,20 +91,43 @@ def rows(msgid: int, n: int) -> np.ndarray:
     return np.zeros(n, dtype=payload_dtype(msgid))
 
 
-def frames(batch: Batch, seqs: list[int], sysid: int, compid: int) -> tuple[bytes, list[int]]:
-    """(the frames end to end, where each ends): row k framed as MAVLink 2 from ``sysid``,
-    ``compid`` with sequence number ``seqs[k]``, byte for byte what pymavlink packs."""
+def frames(
+    batch: Batch, seqs: list[int], sysid: int | list[int], compid: int
+) -> tuple[bytes, list[int]]:
+    """(the frames end to end, where each ends): row k framed as MAVLink 2 from ``sysid`` (or
+    ``sysid[k]``: many senders, as an emulator of many vehicles), ``compid`` with sequence
+    number ``seqs[k]``, byte for byte what pymavlink packs."""
     crc_extra = mavlink.mavlink_map[batch.msgid].crc_extra
-    payloads = np.ascontiguousarray(batch.rows).view(np.uint8).reshape(len(batch.rows), -1)
+    n = len(batch.rows)
+    if not n:
+        return b"", []
+    payloads = np.ascontiguousarray(batch.rows).view(np.uint8).reshape(n, -1)
+    senders = np.broadcast_to(np.asarray(sysid, dtype=np.int64), (n,))
     out, ends = _frames(
-        payloads, np.asarray(seqs, dtype=np.int64), sysid, compid, batch.msgid, crc_extra
+        payloads,
+        np.asarray(seqs, dtype=np.int64),
+        np.ascontiguousarray(senders),
+        compid,
+        batch.msgid,
+        crc_extra,
     )
     return out.tobytes(), ends.tolist()
 
 
+def packets(batch: Batch, seqs: list[int], sysid: int | list[int], compid: int) -> list[bytes]:
+    """:func:`frames`, one bytes object per row (one datagram each)."""
+    data, ends = frames(batch, seqs, sysid, compid)
+    return [data[start:end] for start, end in zip([0, *ends], ends, strict=False)]
+
+
 @jit
 def _frames(
-    payloads: np.ndarray, seqs: np.ndarray, sysid: int, compid: int, msgid: int, crc_extra: int
+    payloads: np.ndarray,
+    seqs: np.ndarray,
+    sysids: np.ndarray,
+    compid: int,
+    msgid: int,
+    crc_extra: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     n, width = payloads.shape
     out = np.empty(n * (_HEADER_LEN + width + 2), dtype=np.uint8)
@@ -118,7 +142,7 @@ def _frames(
         out[at + 2] = 0  # incompat flags: unsigned
         out[at + 3] = 0
         out[at + 4] = seqs[k] & 0xFF
-        out[at + 5] = sysid
+        out[at + 5] = sysids[k]
         out[at + 6] = compid
         out[at + 7] = msgid & 0xFF
         out[at + 8] = (msgid >> 8) & 0xFF

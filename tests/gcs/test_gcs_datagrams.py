@@ -1,13 +1,25 @@
-"""The UDP edge over real sockets on 127.0.0.1: batched reads, ICMP errors, closing."""
+"""The UDP edge over real sockets on 127.0.0.1: batched reads, ICMP errors, closing, reading
+once a tick (paced) and the station's way back from it."""
 
 from __future__ import annotations
 
 import asyncio
+import io
 import socket
+from pathlib import Path
 
 import pytest
+from rich.console import Console
+from udp_ports import free_udp_ports
 
+from gcs.core.mission import load_mission
+from gcs.mavlink import carriers
 from gcs.mavlink.datagrams import DatagramSocket
+from gcs.mavlink.link import Link
+from gcs.mavlink.urls import parse_url
+from gcs.station import Options, Station
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
 
 async def until(condition: object, seconds: float = 5.0) -> None:
@@ -99,3 +111,80 @@ async def test_a_bug_in_a_handler_is_reported_and_reading_goes_on() -> None:
     finally:
         rx.close()
         loop.set_exception_handler(None)
+
+
+async def barrier(tx: socket.socket) -> None:
+    """Returns once a datagram sent now from ``tx`` was read by the loop: every datagram ``tx``
+    sent before it to another socket of this host has been queued there by then."""
+    seen = asyncio.Event()
+    probe = await DatagramSocket.open(lambda d, a: seen.set(), local=("127.0.0.1", 0))
+    try:
+        tx.sendto(b"barrier", ("127.0.0.1", probe.port))
+        async with asyncio.timeout(5):
+            await seen.wait()
+    finally:
+        probe.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_a_paced_socket_is_read_only_when_told_then_on_arrival_again() -> None:
+    got: list[bytes] = []
+    rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.bind(("127.0.0.1", 0))
+        assert rx.can_pace and rx.buffer_datagrams > 100
+        rx.pace(True)
+        for k in range(50):
+            tx.sendto(k.to_bytes(4, "little"), ("127.0.0.1", rx.port))
+        await barrier(tx)
+        assert got == []  # queued in the kernel, not read on arrival
+        assert rx.read_now() == 50
+        assert [int.from_bytes(d, "little") for d in got] == list(range(50))
+        assert rx.read_now() == 0
+        rx.pace(False)
+        tx.sendto(b"again", ("127.0.0.1", rx.port))
+        await until(lambda: got[-1] == b"again")
+    finally:
+        tx.close()
+        rx.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_the_station_reads_on_arrival_when_a_period_fills_half_its_buffer() -> None:
+    """A paced link whose period's datagrams fill half of what its kernel buffer holds (a small
+    SO_RCVBUF here, Linux's default rmem_max in the field) would lose datagrams before the next
+    tick: the station goes back to reading on arrival, and says so."""
+    port = free_udp_ports(1)
+    console = Console(file=io.StringIO(), width=200)
+    mission = load_mission(MISSIONS / "tetrahedron.toml")
+    station = Station(mission, Options(urls=[f"udpin://127.0.0.1:{port}"], live=False), console)
+    link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), station._on_message).open()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert link.pace(True)
+        station._paced = [link]
+        carrier = link.carrier
+        assert isinstance(carrier, carriers._Datagrams) and carrier.socket is not None
+        sock = carrier.socket.sock
+        assert sock is not None
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8192)  # Linux doubles it: 16 KiB
+        capacity = carrier.socket.buffer_datagrams
+        tx.bind(("127.0.0.1", 0))
+        for _ in range(capacity // 4):  # a quarter: paced it stays
+            tx.sendto(b"\x00", ("127.0.0.1", port))
+        await barrier(tx)
+        station._read_paced(on_time=True)
+        assert station._paced == [link] and carrier.socket.paced
+        for _ in range(capacity // 2 + 1):
+            tx.sendto(b"\x00", ("127.0.0.1", port))
+        await barrier(tx)
+        station._read_paced(on_time=True)
+        assert station._paced == [] and not carrier.socket.paced
+        assert "reading them on arrival" in console.file.getvalue()  # type: ignore[attr-defined]
+        assert link.malformed == capacity // 4 + capacity // 2 + 1  # every one read and counted
+    finally:
+        tx.close()
+        link.close()

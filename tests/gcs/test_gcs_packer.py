@@ -78,8 +78,8 @@ def test_frames_are_what_pymavlink_packs(msgid: int, n: int, seed: int, first_se
     for msg, seq in zip(packer.messages(batch), seqs, strict=True):
         mav.seq = seq
         expected.append(bytes(msg.pack(mav)))
-    starts = [0, *ends[:-1]]
-    assert [data[a:b] for a, b in zip(starts, ends, strict=True)] == expected
+    assert packer.packets(batch, seqs, GCS_SYSTEM_ID, GCS_COMPONENT_ID) == expected
+    assert data == b"".join(expected) and ends == list(np.cumsum([len(e) for e in expected]))
     # And back: pymavlink decodes every frame to the row it came from.
     for packet, row in zip(expected, batch.rows, strict=True):
         decoded = mavlink.MAVLink(None).decode(bytearray(packet))
