@@ -39,11 +39,11 @@ import numpy as np
 
 from gcs.core import frames
 from gcs.core.law import thrust_to_attitude
-from gcs.mavlink import px4
+from gcs.mavlink import packer, px4
 from sim.emulator.autopilot import Autopilot, DemandKind, Kinematics, Text
 from sim.emulator.control import gains_from_params, position_control
 from sim.emulator.faults import Faults
-from sim.emulator.mavface import API, GCS, MavFace
+from sim.emulator.mavface import API, BATCHED, GCS, MavFace, state_rows
 from sim.emulator.params import Params
 from sim.emulator.telemetry import Telemetry, estimate
 from sim.model.disturbances import ErrorModel, EstimateErrors, Gusts
@@ -239,9 +239,30 @@ class EmulatedFleet:
         self._vel_prev = self.x[3:6].copy()
         self._errors.step(opts.control_dt)
         self.tel = self._estimate(self._accel)
+        batched: list[tuple[int, int, int]] = []
         for i, face in enumerate(self.faces):
-            self._collect(out, i, face.poll(self.t, self.tel))
+            self._collect(out, i, face.poll(self.t, self.tel, batched))
+        self._frame_batched(out, batched)
         return out
+
+    def _frame_batched(self, out: list[Datagrams], due: list[tuple[int, int, int]]) -> None:
+        """The streams the vehicles left to the fleet this tick ((message id, vehicle, link)):
+        one batch of rows per message (:func:`state_rows`), framed at once, each with its
+        link's sequence number; the API link's through the faults."""
+        for msgid in BATCHED:
+            rows = [(i, link) for m, i, link in due if m == msgid]
+            if not rows:
+                continue
+            vehicles = [i for i, _ in rows]
+            batch = state_rows(msgid, self.t, self.tel, vehicles)
+            seqs = [self.faces[i].channels[link].codec.take_seq() for i, link in rows]
+            sysids = [self.sysids[i] for i in vehicles]
+            packets = packer.packets(batch, seqs, sysids, px4.MAV_COMP_ID_AUTOPILOT1)
+            for (i, link), packet in zip(rows, packets, strict=True):
+                if link == API:
+                    out[API] += self._outgoing(i, [packet])
+                else:
+                    out[link].append((i, packet))
 
     def _estimate(self, accel_enu: np.ndarray, truth: bool = False) -> Telemetry:
         """What the estimators report (``truth``: the ground truth instead)."""

@@ -40,7 +40,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.mavlink import px4
+from gcs.mavlink import packer, px4
 from gcs.mavlink.codec import PeerCodec
 from gcs.mavlink.px4 import AckResult
 from sim.emulator.autopilot import FORCE_DISARM_MAGIC, Autopilot, Demand, DemandKind, Text
@@ -67,6 +67,26 @@ UID_BASE = int.from_bytes(b"FGCS", "big") << 32
 
 
 API, GCS = 0, 1  # a vehicle's links, indices of MavFace.channels
+# The 50 Hz streams every ground station asks for: built as rows for the whole fleet at once and
+# framed in one compiled call (gcs.mavlink.packer), where pymavlink packed them one by one.
+BATCHED = (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mav.MAVLINK_MSG_ID_ATTITUDE)
+
+
+def state_rows(msgid: int, t: float, tel: Telemetry, index: list[int]) -> packer.Batch:
+    """LOCAL_POSITION_NED or ATTITUDE of the vehicles ``index`` at emulator time ``t``: their
+    estimates (local NED; FRD Euler angles and body rates), time_boot_ms in milliseconds."""
+    rows = packer.rows(msgid, len(index))
+    rows["time_boot_ms"] = int(t * 1e3)
+    if msgid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+        fields = (("x", "y", "z"), ("vx", "vy", "vz"))
+        values = (tel.pos[index], tel.vel[index])
+    else:
+        fields = (("roll", "pitch", "yaw"), ("rollspeed", "pitchspeed", "yawspeed"))
+        values = (tel.euler[index], tel.rates[index])
+    for names, columns in zip(fields, values, strict=True):
+        for axis, name in enumerate(names):
+            rows[name] = columns[:, axis]
+    return packer.Batch(msgid, rows)
 
 
 @dataclass
@@ -181,12 +201,19 @@ class MavFace:
                     ch.packets.append(ch.codec.encode(msg))
 
     # ------------------------------------------------------------------ streams
-    def poll(self, t: float, tel: Telemetry) -> list[list[bytes]]:
-        """Every stream message due at ``t`` (intervals in emulator time), per link."""
+    def poll(
+        self, t: float, tel: Telemetry, batched: list[tuple[int, int, int]] | None = None
+    ) -> list[list[bytes]]:
+        """Every stream message due at ``t`` (intervals in emulator time), per link. With
+        ``batched``, the :data:`BATCHED` ones of an unsigned link are left to the fleet to frame
+        for every vehicle at once (:func:`state_rows`): (message id, vehicle, link) appended."""
         self._tel = tel
         packed: dict[int, tuple[mav.MAVLink_message, bytes]] = {}  # this tick's, by message id
-        for ch in self.channels:
+        for link, ch in enumerate(self.channels):
             for msgid in ch.schedule.take_due(t):
+                if batched is not None and msgid in BATCHED and not ch.codec.signing:
+                    batched.append((msgid, self.index, link))
+                    continue
                 done = packed.get(msgid)
                 if done is None:
                     msg = self._builders[msgid](t)
@@ -414,9 +441,9 @@ class MavFace:
         return mav.MAVLink_extended_sys_state_message(0, int(self.autopilot.landed))
 
     def _attitude(self, t: float) -> mav.MAVLink_message:
-        i, tel = self.index, self.tel
-        e, r = tel.euler[i], tel.rates[i]
-        return mav.MAVLink_attitude_message(int(t * 1e3), e[0], e[1], e[2], r[0], r[1], r[2])
+        return packer.messages(state_rows(mav.MAVLINK_MSG_ID_ATTITUDE, t, self.tel, [self.index]))[
+            0
+        ]
 
     def _attitude_quaternion(self, t: float) -> mav.MAVLink_message:
         i, tel = self.index, self.tel
@@ -426,11 +453,8 @@ class MavFace:
         )
 
     def _local_position_ned(self, t: float) -> mav.MAVLink_message:
-        i, tel = self.index, self.tel
-        p, v = tel.pos[i], tel.vel[i]
-        return mav.MAVLink_local_position_ned_message(
-            int(t * 1e3), p[0], p[1], p[2], v[0], v[1], v[2]
-        )
+        lpn = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+        return packer.messages(state_rows(lpn, t, self.tel, [self.index]))[0]
 
     def _global_position_int(self, t: float) -> mav.MAVLink_message:
         i, tel = self.index, self.tel
