@@ -29,9 +29,11 @@ more than 10 % behind gets a warning line.
 Measured per (N, stream set):
 
 1. **tick cost** (sans-I/O, no sockets): ``decode_us``, a full 20 ms period's datagrams of the
-   stream set through the link's decoder as the station opens it (gcs.mavlink.link: frames
-   split and checked compiled, the hot states decoded compiled, the other messages the station
-   reads by pymavlink, the rest dropped unparsed; then Vehicle.handle), the median over one
+   stream set, in batches of up to 512 as the paced station reads them at each tick
+   (gcs.mavlink.datagrams), through the link's decoder as the station opens it
+   (gcs.mavlink.link: frames split and checked compiled, the hot states decoded compiled,
+   the other messages the station reads by pymavlink, the rest dropped unparsed; the station's
+   own callbacks, its state table written), the median over one
    2 s schedule cycle (every stream's phase once), beside ``decode_pymavlink_us``, the same
    datagrams all through pymavlink (a link without a wanted set, as before); ``tick_us``, one
    control tick (fleet state, formation law, safety layer, one SET_POSITION_TARGET_LOCAL_NED
@@ -41,8 +43,10 @@ Measured per (N, stream set):
    the GCS runs its 50 Hz schedule on absolute deadlines, measured from a second after every
    vehicle was first heard (the emitter's imports take a second or two; the warm-up second
    takes the connection's commands and first states); latency is from a LOCAL_POSITION_NED's
-   arrival to the send of the setpoint computed from it (p50 / p99: the wait for the next tick,
-   up to one period since emitter and schedule are not phase-locked, plus the tick), and the GCS
+   send, as the emitter stamps it in its time_boot_ms (``time.monotonic()`` in 0.1 ms), to the
+   send of the setpoint computed from it (p50 / p99: the kernel's queue and the wait for the
+   next tick, up to one period since emitter and schedule are not phase-locked, plus the tick;
+   MAVSDK's is from its telemetry callback, which excludes its own queues), and the GCS
    process's CPU (``cpu_pct``, % of one core) and the share of the emitted messages it decoded
    (``gcs_rx_ratio``; below 1 the kernel dropped datagrams the GCS did not read in time), and
    ``ticks_missed_pct``, ticks begun a whole period after their deadline;
@@ -86,6 +90,7 @@ from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.mavlink import packer, px4  # noqa: E402
 from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
+from gcs.mavlink.datagrams import BATCH  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
@@ -324,9 +329,10 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
     decode_us, pymavlink_us, tick_us = [], [], []
     for k in range(CYCLE_TICKS + 5):
         clock.t = now = k / RATE_HZ
-        bursts = [
-            [(data, EMITTER_ADDR) for data in slot] for slot in ticks[k % CYCLE_TICKS] if slot
-        ]
+        # The period's datagrams as the paced station reads them at its tick: in batches of
+        # up to datagrams.BATCH.
+        period = [(data, EMITTER_ADDR) for slot in ticks[k % CYCLE_TICKS] for data in slot]
+        bursts = [period[i : i + BATCH] for i in range(0, len(period), BATCH)]
         t0 = time.perf_counter()
         for burst in bursts:
             everything.received_datagrams(burst)
