@@ -116,7 +116,9 @@ class Vehicle:
     prearm_ok: bool | None = None
     landed_state: px4.LandedState | None = None
     # Its row of the fleet's state table (gcs.states; a vehicle of its own has a table of one).
-    states: StateTable = field(default_factory=lambda: StateTable.empty(1))
+    states: StateTable = field(
+        default_factory=lambda: StateTable.empty(1), repr=False, compare=False
+    )
     row: int = 0
     origin: tuple[float, float, float] | None = None
     origin_source: str | None = None
