@@ -130,7 +130,7 @@ def ring_mission(n: int) -> Mission:
     data["limits"]["geofence_min_m"] = [-1e4, -1e4, -10.0]
     data["limits"]["geofence_max_m"] = [1e4, 1e4, 1e3]
     data["gcs"]["sysids"] = None
-    return parse_mission(data, f"ring-{n}")
+    return parse_mission(data, f"ring-{n}", study=False)  # flown, never studied
 
 
 def enter_formation(seq: Sequence, now: float = 0.0) -> None:
@@ -306,7 +306,7 @@ class BenchClock:
 def bench_station(n: int, urls: list[str] | None = None) -> Station:
     """The station ``gcs fly`` would run for the ring of ``n`` (quiet: its console discarded)."""
     return Station(
-        ring_mission(n).with_duration(80.0),  # the study caps 254 at 88 s
+        ring_mission(n).with_duration(3600.0),  # never done within a bench run
         Options(urls=urls or [], live=False),
         Console(file=io.StringIO()),
     )

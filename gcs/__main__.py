@@ -364,8 +364,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not console.is_terminal:
         console.width = PIPE_WIDTH
     try:
-        mission = load_mission(args.mission).with_law(args.law)
         demo = args.cmd == "demo"
+        # Only the study is bound by the study's cost (gcs.core.mission): a flight is not.
+        mission = load_mission(args.mission, study=demo and not args.no_study).with_law(args.law)
         scale = args.speed if demo else args.time_scale
         # The bundled emulator runs every vehicle on one clock: follow it, even when it lags.
         options = _options(args, mission, scale, demo or args.clock == "vehicle")

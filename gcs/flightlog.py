@@ -122,7 +122,7 @@ def load(directory: Path, mission: Path | None = None) -> FlightLog:
 def _mission(directory: Path, given: Path | None, report: dict[str, Any] | None) -> Mission | None:
     if given is not None:
         try:
-            return load_mission(given)
+            return load_mission(given, study=False)
         except MissionError as exc:
             raise FlightLogError(str(exc)) from None
     candidates = [directory / MISSION]
@@ -131,7 +131,7 @@ def _mission(directory: Path, given: Path | None, report: dict[str, Any] | None)
     for path in candidates:
         if path.exists():
             try:
-                return load_mission(path)
+                return load_mission(path, study=False)
             except MissionError:
                 continue  # a snapshot without edges is still a figure
     return None

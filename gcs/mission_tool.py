@@ -407,7 +407,7 @@ def _generated(args: argparse.Namespace, command: str) -> tuple[str, str]:
         min_sep,
     )
     source = str(args.output) if args.output is not None else f"mission new {args.shape}"
-    mission = parse_mission(tomllib.loads(text), source)  # the file as written loads
+    mission = parse_mission(tomllib.loads(text), source, study=False)  # the file as written loads
     return text, f"{title}; {mission.n} vehicles, {len(edges)} edges, R = {range_m:g} m"
 
 
@@ -563,7 +563,7 @@ def _value(value: Any) -> str:
 def _check(args: argparse.Namespace) -> int:
     if args.figure is not None and args.no_figure:
         raise Refused("--no-figure: not with --figure")
-    mission = load_mission(args.file)
+    mission = load_mission(args.file, study=False)
     print("\n".join(describe(mission, str(args.file))))
     if args.no_figure:
         return 0
@@ -640,6 +640,13 @@ def describe(mission: Mission, source: str) -> list[str]:
         + (f"; out: {', '.join(out[:SHOWN_EDGES_OUT])}" if out else "")
         + (f" ... ({len(out) - SHOWN_EDGES_OUT} more)" if len(out) > SHOWN_EDGES_OUT else ""),
     ]
+    most, duration = mission.study_max_duration_s(), mission.run.duration_s
+    too_long = mission.study_cost_fault() is not None
+    lines.append(
+        f"offline study: run.duration_s = {duration:g} s, at most {most:.4g} s at "
+        f"run.step_s = {mission.run.step_s:g} s"
+        + (" (too long for the study; a flight is not bound by it)" if too_long else "")
+    )
     for where, points in (("in the formation", formation), ("at t = 0", start)):
         gap, i, j = shapes.min_distance(points.T)
         lines.append(

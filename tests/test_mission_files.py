@@ -304,8 +304,12 @@ _ATTACKS: dict[str, tuple[str, str, str]] = {
 }
 
 
-@pytest.mark.parametrize("command", ["study", "fly"])
-@pytest.mark.parametrize("attack", list(_ATTACKS))
+# The study's cost binds the study alone (test_the_study_cost_binds_the_study_alone).
+_REFUSED_BY = [(a, c) for a in _ATTACKS for c in ("study", "fly")]
+_REFUSED_BY.remove(("steps-beyond-budget", "fly"))
+
+
+@pytest.mark.parametrize(("attack", "command"), _REFUSED_BY)
 def test_unbounded_input_is_one_line_on_stderr(tmp_path: Path, attack: str, command: str) -> None:
     text, key, expected = _ATTACKS[attack]
     path = tmp_path / f"{attack}.toml"
@@ -331,6 +335,34 @@ def test_duration_override_is_checked_like_the_file(
     path = MISSIONS / f"{mission}.toml"
     done = _study(path, tmp_path, f"--duration={duration}")
     _assert_refused(done, f"{path}: {expected}")
+
+
+def test_the_study_cost_binds_the_study_alone(tmp_path: Path) -> None:
+    """A flight integrates nothing and streams its record to disk: a mission too long for the
+    study (ring-12 for 5000 s: 10.8 GiB of samples) flies, and `mission check` says why the
+    study refuses it; `sim study` and `gcs demo` (which runs the study after) still refuse it."""
+    path = tmp_path / "ring-12-long.toml"
+    text = (MISSIONS / "ring-12.toml").read_text(encoding="utf-8")
+    path.write_text(text.replace("duration_s = 25.0", "duration_s = 5000.0"), encoding="utf-8")
+    assert load_mission(path, study=False).run.duration_s == 5000.0
+    ring = load_mission(MISSIONS / "ring-12.toml", study=False)
+    assert ring.with_duration(5000.0).with_law("paper").run.duration_s == 5000.0
+    with pytest.raises(MissionError, match="--duration: expected a run whose study records"):
+        load_mission(MISSIONS / "ring-12.toml").with_duration(5000.0)
+    refused = "run.duration_s: expected a run whose study records at most 4 GiB"
+    _assert_refused(_study(path, tmp_path), f"{path}: {refused}")
+    demo = [sys.executable, "-m", "gcs", "demo", str(path), "--connect", UNREACHABLE]
+    done = subprocess.run(demo, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    _assert_refused(done, f"{path}: {refused}")
+    # fly gets past the mission and stops at the next thing wrong on its command line
+    fly = [sys.executable, "-m", "gcs", "fly", str(path), "--connect", "bogus://x"]
+    done = subprocess.run(fly, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 2 and done.stderr.startswith("error: connection 'bogus://x'")
+    check = [sys.executable, "-m", "gcs", "mission", "check", str(path), "--no-figure"]
+    done = subprocess.run(check, cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    said = "run.duration_s = 5000 s, at most 1858 s at run.step_s = 0.001 s (too long for the"
+    assert said in done.stdout
 
 
 def test_overrides_validate_the_whole_mission() -> None:

@@ -10,8 +10,11 @@ Everything a careless or hostile file could make expensive is bounded before it 
 file's size (MAX_FILE_BYTES), how deep its arrays and tables nest (MAX_DEPTH, checked on the text
 before the TOML parser recurses into it), every array's length (MAX_VEHICLES), every number (the
 bounds of its field), and the cost of the offline study's run (MAX_STEPS RK4 steps and
-MAX_RECORD_BYTES of recorded samples). The command-line overrides (``with_law``,
-``with_adjacency``, ``with_duration``) validate the whole mission again.
+MAX_RECORD_BYTES of recorded samples). That last bound is the study's, not the mission's: a
+mission loaded for a flight (``load_mission(path, study=False)``: ``gcs fly``, the emulator) is
+not held to it, since a flight integrates nothing and streams what it records to disk. The
+command-line overrides (``with_law``, ``with_adjacency``, ``with_duration``) validate the whole
+mission again, for the same purpose.
 
 Frames: every position, offset and velocity here is in the paper's z-up frame (ENU,
 gcs.core.frames).
@@ -35,6 +38,7 @@ from pydantic import (
     Field,
     PrivateAttr,
     ValidationError,
+    ValidationInfo,
     model_validator,
 )
 
@@ -428,7 +432,7 @@ class Run(_Strict):
     """Duration and integration step of a run. The offline study's run must stay affordable: at
     most 20 million RK4 steps (run.duration_s / run.step_s), and at most 4 GiB of recorded
     samples, 8 (1 + 24 N) bytes per step for N vehicles (254 vehicles: some 88 000 steps, 88 s
-    at the default step)."""
+    at the default step). A flight (``gcs fly``) is bound by duration_s's range alone."""
 
     duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S)] = Field(
         25.0, description="formation phase length (s)"
@@ -476,9 +480,10 @@ class Mission(_Strict):
     gcs: GroundStation = Field(default_factory=GroundStation)
 
     _source: str = PrivateAttr("mission")  # what messages name: the file, once loaded
+    _study: bool = PrivateAttr(True)  # held to the offline study's cost (the module's docstring)
 
     @model_validator(mode="after")
-    def _consistent(self) -> Mission:
+    def _consistent(self, info: ValidationInfo) -> Mission:
         ids = self.formation.vehicles
         n = len(ids)
         seen: set[int] = set()
@@ -539,17 +544,24 @@ class Mission(_Strict):
         self._check_geometry()
         if self.run.step_s > self.run.duration_s:
             raise KeyFault("run.step_s", "expected a step shorter than run.duration_s")
-        self._check_cost()
+        fault = self.study_cost_fault() if (info.context or {}).get("study", True) else None
+        if fault is not None:
+            raise fault
         return self
 
-    def _check_cost(self) -> None:
-        """The offline study's run of this mission is affordable: MAX_STEPS RK4 steps, and
-        MAX_RECORD_BYTES of samples (sim.study.lockstep.new_trace and
+    def study_max_duration_s(self) -> float:
+        """The longest run.duration_s the offline study affords at this run.step_s and size."""
+        steps = min(MAX_STEPS, MAX_RECORD_BYTES // _record_bytes(1, self.n) - 1)
+        return steps * self.run.step_s
+
+    def study_cost_fault(self) -> KeyFault | None:
+        """Why the offline study's run of this mission is not affordable, or None: at most
+        MAX_STEPS RK4 steps, and MAX_RECORD_BYTES of samples (sim.study.lockstep.new_trace and
         sim.study.runner.RunResult)."""
         step, duration = self.run.step_s, self.run.duration_s
         steps = duration / step
         if steps > MAX_STEPS:
-            raise KeyFault(
+            return KeyFault(
                 "run.duration_s",
                 f"expected at most {MAX_STEPS:,} RK4 steps of run.step_s = {step:g} s (a run of "
                 f"at most {MAX_STEPS * step:g} s), got {steps:,.0f} steps ({duration:g} s)",
@@ -557,12 +569,13 @@ class Mission(_Strict):
         record = _record_bytes(round(steps) + 1, self.n)
         if record > MAX_RECORD_BYTES:
             most = (MAX_RECORD_BYTES // _record_bytes(1, self.n) - 1) * step
-            raise KeyFault(
+            return KeyFault(
                 "run.duration_s",
                 f"expected a run whose study records at most {MAX_RECORD_BYTES / 2**30:g} GiB "
                 f"(8 (1 + 24 N) bytes per step; {self.n} vehicles at run.step_s = {step:g} s: "
                 f"at most {most:g} s), got {record / 2**30:.3g} GiB ({duration:g} s)",
             )
+        return None
 
     def _check_geometry(self) -> None:
         """Initial positions inside the geofence; no two desired or initial positions closer
@@ -649,7 +662,7 @@ class Mission(_Strict):
         data = self.model_dump()
         section, field = key.split(".")
         data[section][field] = value
-        return _validate(data, self._source, (option, key))
+        return _validate(data, self._source, (option, key), self._study)
 
 
 class KeyFault(ValueError):
@@ -773,9 +786,12 @@ def _too_deep(data: Any) -> str | None:
     return None
 
 
-def _validate(data: Any, source: str, override: tuple[str, str] | None = None) -> Mission:
+def _validate(
+    data: Any, source: str, override: tuple[str, str] | None = None, study: bool = True
+) -> Mission:
     """Validate a decoded document; a refusal names ``source``, and with ``override`` =
-    (option, key) the command-line option that set ``key``."""
+    (option, key) the command-line option that set ``key``; ``study``: held to the offline
+    study's cost too."""
 
     def line(key: str, message: str) -> str:
         if override is None:
@@ -791,16 +807,17 @@ def _validate(data: Any, source: str, override: tuple[str, str] | None = None) -
             line(deep, f"expected arrays and tables nested at most {MAX_DEPTH} deep, got more")
         )
     try:
-        mission = Mission.model_validate(data)
+        mission = Mission.model_validate(data, context={"study": study})
     except ValidationError as exc:
         raise MissionError("\n".join(line(k, m) for k, m in validation_faults(exc))) from None
-    mission._source = source
+    mission._source, mission._study = source, study
     return mission
 
 
-def parse_mission(data: dict[str, Any], source: str) -> Mission:
-    """Validate a decoded TOML document; ``source`` names it in messages."""
-    return _validate(data, source)
+def parse_mission(data: dict[str, Any], source: str, study: bool = True) -> Mission:
+    """Validate a decoded TOML document; ``source`` names it in messages; ``study``: held to
+    the offline study's cost (MAX_STEPS, MAX_RECORD_BYTES) too, as a mission to fly is not."""
+    return _validate(data, source, study=study)
 
 
 # Where the nesting scan stops: in a key, at quotes, brackets, braces, '=', ',', '#', a newline
@@ -905,8 +922,9 @@ def _size(size: int) -> str:
     return f"{size / 2**20:.3g} MiB" if size >= 2**20 else f"{size} bytes"
 
 
-def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission file; raises MissionError with a message for the user."""
+def load_mission(path: str | Path, study: bool = True) -> Mission:
+    """Read and validate a mission file; raises MissionError with a message for the user.
+    ``study``: held to the offline study's cost too; False for a mission to fly."""
     path = Path(path)
     try:
         with path.open("rb") as file:
@@ -936,4 +954,4 @@ def load_mission(path: str | Path) -> Mission:
         raise MissionError(f"{path}: not valid TOML: an integer too long to read") from None
     except RecursionError:  # pragma: no cover - the scan above keeps deep files out
         raise MissionError(f"{path}: not valid TOML: nested too deeply") from None
-    return _validate(data, str(path))
+    return _validate(data, str(path), study=study)

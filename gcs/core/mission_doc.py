@@ -291,7 +291,10 @@ number of vehicles, a Fibonacci lattice). What it writes, and why (gcs/core/shap
 one line, exit code 2) and prints its graph's properties: whether the declared edges, the edges in
 range in the formation and those in range at t = 0 have a spanning tree and which vehicles are
 its roots, the Laplacian's eigenvalues in the formation, the edges in range at t = 0 (and the
-ones out, with their lengths), and the closest two vehicles in the formation and at t = 0. It
+ones out, with their lengths), how long a run the offline study affords (what it records grows
+with N: 254 vehicles at the default step, 88 s; a flight is not bound by it, and `gcs fly`
+accepts a mission of any run.duration_s up to a day), and the closest two vehicles in the
+formation and at t = 0. It
 draws the starts and the formation with their edges in range (`--figure PNG`, default: the
 file's name with `.png`; `--no-figure`), when matplotlib is installed (the `[plot]` extra; if
 not, it says so in one line and prints the rest). For example:
@@ -310,6 +313,7 @@ spanning tree, edges in range in the formation: yes, root(s) 1-10
 spanning tree, edges in range at t = 0: yes, root(s) 1-10
 Laplacian eigenvalues (in the formation): 0, 1.38, 1.38, 2, 3.38, 3.38, 3.62, 3.62, 5.62, 5.62
 edges in range at t = 0: 30 of 30
+offline study: run.duration_s = 25 s, at most 2228 s at run.step_s = 0.001 s
 minimum separation in the formation: 4 m (vehicles 1 and 2), alarm below 0.5 m
 minimum separation at t = 0: 2.16 m (vehicles 2 and 5), alarm below 0.5 m
 ```

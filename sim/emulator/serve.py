@@ -236,7 +236,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _positions(args: argparse.Namespace) -> tuple[np.ndarray, list[int], Mission | None]:
     if args.mission is not None:
-        mission = load_mission(args.mission)
+        mission = load_mission(args.mission, study=False)
         return mission.initial_positions, mission.sysids(), mission
     if not 1 <= args.vehicles <= 255:
         raise UsageError(f"--vehicles must be 1..255 (MAVLink system ids), got {args.vehicles}")
