@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, TypeAlias
 
+import numpy as np
+
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.mavlink.urls import LinkError
@@ -126,6 +128,14 @@ class Tlog:
     def write(self, packet: bytes) -> None:
         self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + packet)
         self.packets += 1
+
+    def write_frames(self, data: bytes, offsets: np.ndarray, lengths: np.ndarray) -> None:
+        """The packets ``data[offsets[k] : offsets[k] + lengths[k]]``, in order, one record each
+        with one timestamp (a burst read at once), in one write."""
+        stamp = struct.pack(">Q", int(time.time() * 1e6))
+        spans = zip(offsets.tolist(), lengths.tolist(), strict=True)
+        self._file.write(b"".join(stamp + data[o : o + n] for o, n in spans))
+        self.packets += len(offsets)
 
     def close(self) -> None:
         self._file.close()

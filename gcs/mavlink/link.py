@@ -17,6 +17,7 @@ ports costs nothing lasting; a vehicle heard 50 times a second is never the olde
 
 from __future__ import annotations
 
+import itertools
 import logging
 from collections import OrderedDict
 from collections.abc import Callable
@@ -84,6 +85,7 @@ class Link:
         # Message ids handed on (None: all); with ``on_states`` the hot ones go there, decoded
         # compiled, and clean datagrams skip pymavlink for all else (:meth:`received_datagrams`).
         self.wanted = wanted
+        self._wanted_ids = np.array(sorted(wanted or ()), dtype=np.int64)
         self.on_states = on_states
         self._fast = (
             wanted is not None
@@ -153,49 +155,57 @@ class Link:
         without a message object; the other wanted messages go through pymavlink as they come;
         the rest nowhere: counted and kept in the tlog. Any other datagram is left to pymavlink
         whole, so that anything odd is decoded, counted and logged exactly as on a link without
-        this path. (So within one burst a vehicle's states are taken after its other messages:
-        a burst is one wake-up's worth, a few milliseconds at most.)"""
+        this path. (So within one burst a vehicle's states are taken after its other messages,
+        and the tlog has the clean datagrams' frames before the odd datagrams': a burst is one
+        wake-up's worth, a few milliseconds at most.) Per frame, Python runs only for the
+        wanted messages that are not states and for odd datagrams."""
         if not self._fast:
             for data, addr in batch:
                 self.received_bytes(data, addr)
             return
         assert self.wanted is not None and self.on_states is not None
-        wanted, tlog = self.wanted, self.tlog
         joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
-        hot_row = dict(zip(found.hot.frame.tolist(), range(len(found.hot.ids)), strict=True))
-        chunks = found.frames.rows[:3].T.tolist()  # offset, length, msgid
-        first = np.searchsorted(found.datagram, np.arange(len(batch) + 1)).tolist()
-        taken: list[int] = []  # rows of found.hot handed on
-        addrs: list[Addr] = []
-        codecs: dict[Addr, PeerCodec] = {}  # each peer looked up (and kept heard) once a burst
-        for d, ((data, addr), clean) in enumerate(zip(batch, found.clean.tolist(), strict=True)):
-            if not clean:
+        frames, hot, clean = found.frames, found.hot, found.clean
+        ok = clean[found.datagram]  # the frames of clean datagrams
+        listed = np.isin(frames.msgid, self._wanted_ids)
+        state = np.zeros(len(ok), dtype=np.bool_)
+        state[hot.frame] = True
+        slow = ok & listed & ~state  # wanted, not a hot state: pymavlink, frame by frame
+        self.received += int(np.count_nonzero(ok & ~slow))
+        self.ignored += int(np.count_nonzero(ok & ~listed))
+        if self.tlog is not None and ok.any():
+            self.tlog.write_frames(joined, frames.offset[ok], frames.length[ok])
+        addrs = [addr for _, addr in batch]
+        # Each peer looked up (and kept heard) once a burst.
+        peers = dict.fromkeys(itertools.compress(addrs, clean.tolist()))
+        codecs = {addr: self._codec(addr) for addr in peers}
+        # In arrival order: a datagram with anything odd in it whole, the slow frames one by one.
+        odd = [(d, -1) for d in np.flatnonzero(~clean).tolist()]
+        slow_frames = np.flatnonzero(slow)
+        odd += zip(found.datagram[slow_frames].tolist(), slow_frames.tolist(), strict=True)
+        for d, c in sorted(odd):
+            data, addr = batch[d]
+            if c < 0:
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
-                continue
-            codec = codecs.get(addr)
-            if codec is None:
-                codec = codecs[addr] = self._codec(addr)
-            for c in range(first[d], first[d + 1]):
-                offset, length, msgid = chunks[c]
-                if msgid not in wanted:
-                    self.received += 1
-                    self.ignored += 1
-                    if tlog is not None:
-                        tlog.write(joined[offset : offset + length])
-                elif c in hot_row:
-                    self.received += 1
-                    if tlog is not None:
-                        tlog.write(joined[offset : offset + length])
-                    taken.append(hot_row[c])
-                    addrs.append(addr)
-                else:
-                    packet = joined[offset : offset + length]
-                    self._hand_on(*codec.decode(packet), addr, length)
-        if taken:
-            hot = found.hot
-            self.on_states(self, fastcodec.HotStates(hot.ids[taken], hot.values[taken]), addrs)
+            else:
+                start, length = int(frames.offset[c]), int(frames.length[c])
+                packet = joined[start : start + length]
+                self._hand_on(*codecs[addr].decode(packet), addr, length, logged=True)
+        taken = ok[hot.frame] & listed[hot.frame]
+        if taken.any():
+            sources = found.datagram[hot.frame[taken]].tolist()
+            states = fastcodec.HotStates(hot.ids[taken], hot.values[taken])
+            self.on_states(self, states, [addrs[d] for d in sources])
 
-    def _hand_on(self, messages: list[Message], errors: list[str], addr: Addr, size: int) -> None:
+    def _hand_on(
+        self,
+        messages: list[Message],
+        errors: list[str],
+        addr: Addr,
+        size: int,
+        logged: bool = False,
+    ) -> None:
+        """Count and hand on a decoded datagram or frame (``logged``: already in the tlog)."""
         if errors:
             self.malformed += len(errors)
             self._log_errors(errors, addr, size)
@@ -212,7 +222,7 @@ class Link:
                 *addr,
             )
         for msg in messages:
-            if self.tlog is not None:
+            if self.tlog is not None and not logged:
                 self.tlog.write(bytes(msg.get_msgbuf()))
             self.received += 1
             self.on_message(self, msg, addr)
