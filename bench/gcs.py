@@ -40,7 +40,8 @@ Measured per (N, stream set):
    per vehicle framed as MAVLink 2 bytes by gcs.mavlink.packer, as the station frames them);
 2. **end-to-end latency** over real UDP on 127.0.0.1: an emitter process sends every vehicle's
    streams through one socket (vehicles told apart by system id, as behind a MAVLink router);
-   the GCS runs its 50 Hz schedule on absolute deadlines, measured from a second after every
+   the GCS, logging as ``gcs fly`` does (its tlog and ticks.csv, in a temporary directory),
+   runs its 50 Hz schedule on absolute deadlines, measured from a second after every
    vehicle was first heard (the emitter's imports take a second or two; the warm-up second
    takes the connection's commands and first states); latency is from a LOCAL_POSITION_NED's
    send, as the emitter stamps it in its time_boot_ms (``time.monotonic()`` in 0.1 ms), to the
@@ -75,6 +76,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -303,11 +305,12 @@ class BenchClock:
         """The bench's time ignores the vehicles."""
 
 
-def bench_station(n: int, urls: list[str] | None = None) -> Station:
-    """The station ``gcs fly`` would run for the ring of ``n`` (quiet: its console discarded)."""
+def bench_station(n: int, urls: list[str] | None = None, log_dir: Path | None = None) -> Station:
+    """The station ``gcs fly`` would run for the ring of ``n`` (quiet: its console discarded),
+    logging to ``log_dir`` as ``gcs fly`` does (its tlog and ticks.csv), or not at all."""
     return Station(
         ring_mission(n).with_duration(3600.0),  # never done within a bench run
-        Options(urls=urls or [], live=False),
+        Options(urls=urls or [], live=False, log_dir=log_dir),
         Console(file=io.StringIO()),
     )
 
@@ -451,7 +454,8 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     loop = asyncio.get_running_loop()
     assert proc.stdout is not None
     await loop.run_in_executor(None, proc.stdout.readline)  # "ready": its imports are done
-    station = bench_station(n, [f"udpin://127.0.0.1:{port}"])
+    logs = tempfile.TemporaryDirectory(prefix="bench-gcs-")
+    station = bench_station(n, [f"udpin://127.0.0.1:{port}"], Path(logs.name))
     arrived: dict[int, float] = {}
     lat_ms: list[float] = []
     on_states, flush = station._on_states, station._flush
@@ -496,6 +500,7 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     phase = station.sequence.phase
     station._stop.set()
     await asyncio.wait_for(flight, 10.0)
+    logs.cleanup()
     if phase != Phase.FORMATION:
         raise RuntimeError(
             f"N={n}: the station left the formation phase: {station.sequence.failure}"
