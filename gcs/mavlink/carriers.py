@@ -93,6 +93,12 @@ class _Carrier:
     def send(self, packet: bytes, target: Addr) -> bool:
         raise NotImplementedError
 
+    def send_all(self, packets: list[bytes], target: Addr) -> int:
+        """:meth:`send` of each packet in turn until one does not go; how many went."""
+        return next(
+            (k for k, packet in enumerate(packets) if not self.send(packet, target)), len(packets)
+        )
+
     def pace(self, paced: bool) -> bool:
         """Read only when told (:meth:`read_now`) if ``paced``; False if this carrier cannot
         (a byte stream: it reads as bytes come, and a split packet waits for its rest)."""
@@ -141,6 +147,9 @@ class _Datagrams(_Carrier):
 
     def send(self, packet: bytes, target: Addr) -> bool:
         return self.socket is not None and self.socket.send(packet, target)
+
+    def send_all(self, packets: list[bytes], target: Addr) -> int:
+        return 0 if self.socket is None else self.socket.send_all(packets, target)
 
     def pace(self, paced: bool) -> bool:
         if self.socket is None or not self.socket.can_pace:

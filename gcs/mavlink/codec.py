@@ -23,12 +23,10 @@ import re
 import struct
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, TypeAlias
-
-import numpy as np
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -129,13 +127,12 @@ class Tlog:
         self._file.write(struct.pack(">Q", int(time.time() * 1e6)) + packet)
         self.packets += 1
 
-    def write_frames(self, data: bytes, offsets: np.ndarray, lengths: np.ndarray) -> None:
-        """The packets ``data[offsets[k] : offsets[k] + lengths[k]]``, in order, one record each
-        with one timestamp (a burst read at once), in one write."""
+    def write_all(self, packets: Sequence[bytes]) -> None:
+        """``packets`` in order, one record each with one timestamp (a burst read or sent at
+        once), in one write."""
         stamp = struct.pack(">Q", int(time.time() * 1e6))
-        spans = zip(offsets.tolist(), lengths.tolist(), strict=True)
-        self._file.write(b"".join(stamp + data[o : o + n] for o, n in spans))
-        self.packets += len(offsets)
+        self._file.write(b"".join(stamp + packet for packet in packets))
+        self.packets += len(packets)
 
     def close(self) -> None:
         self._file.close()
@@ -251,9 +248,13 @@ class PeerCodec:
 
     def take_seq(self) -> int:
         """The sequence number of the next packet to this peer, counted as used."""
+        return self.take_seqs(1)[0]
+
+    def take_seqs(self, n: int) -> list[int]:
+        """The sequence numbers of the next ``n`` packets to this peer, counted as used."""
         seq = int(self.mav.seq)
-        self.mav.seq = (seq + 1) % 256
-        return seq
+        self.mav.seq = (seq + n) % 256
+        return [(seq + k) % 256 for k in range(n)]
 
     def resequence(self, msg: Message, packet: bytes) -> bytes:
         """``msg`` as :meth:`encode` would pack it, from ``packet``: the same message already

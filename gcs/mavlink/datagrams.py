@@ -205,20 +205,28 @@ class DatagramSocket:
     def send(self, data: bytes, addr: Addr | None = None) -> bool:
         """Send one datagram to ``addr`` (a connected socket: to its remote); False if closed
         or the kernel's buffer is full (UDP: the datagram is lost, as on the wire)."""
-        if self.sock is None:
-            return False
-        try:
-            if self.connected:
-                self.sock.send(data)
-            elif addr is not None:
-                self.sock.sendto(data, addr)
-            else:
-                return False
-        except BlockingIOError:
-            return False
-        except OSError:
-            self.errors += 1  # mostly the ICMP error of an earlier datagram, told on this one
-        return True
+        return self.send_all([data], addr) == 1
+
+    def send_all(self, datagrams: list[bytes], addr: Addr | None = None) -> int:
+        """:meth:`send` of each datagram in turn until the kernel's buffer is full; returns how
+        many went (the first ones)."""
+        sock = self.sock
+        if sock is None or (addr is None and not self.connected):
+            return 0
+        target = None if self.connected else addr
+        sent = 0
+        for data in datagrams:
+            try:
+                if target is None:
+                    sock.send(data)  # connected
+                else:
+                    sock.sendto(data, target)
+            except BlockingIOError:
+                break
+            except OSError:
+                self.errors += 1  # mostly the ICMP error of an earlier datagram, told on this one
+            sent += 1
+        return sent
 
     def close(self) -> None:
         sock, self.sock = self.sock, None

@@ -174,7 +174,8 @@ class Link:
         self.received += int(np.count_nonzero(ok & ~slow))
         self.ignored += int(np.count_nonzero(ok & ~listed))
         if self.tlog is not None and ok.any():
-            self.tlog.write_frames(joined, frames.offset[ok], frames.length[ok])
+            spans = zip(frames.offset[ok].tolist(), frames.length[ok].tolist(), strict=True)
+            self.tlog.write_all([joined[start : start + n] for start, n in spans])
         addrs = [addr for _, addr in batch]
         # Each peer looked up (and kept heard) once a burst.
         peers = dict.fromkeys(itertools.compress(addrs, clean.tolist()))
@@ -280,17 +281,25 @@ class Link:
         (:func:`gcs.mavlink.packer.frames`); a key or a stream packs each through pymavlink."""
         if self.signing_key is not None or self.carrier.stream:
             return sum(self.send(m, a) for m, a in zip(packer.messages(batch), addrs, strict=True))
-        targets = [self.carrier.target(addr) for addr in addrs]
-        codecs = {t: self._codec(t) for t in dict.fromkeys(targets) if t is not None}
-        seqs = [codecs[t].take_seq() if t is not None else 0 for t in targets]
-        send, tlog, sent = self.carrier.send, self.tlog, 0
-        packets = packer.packets(batch, seqs, self.system_id, self.component_id)
-        for target, packet in zip(targets, packets, strict=True):
-            if target is None or not send(packet, target):
-                continue
-            if tlog is not None:
-                tlog.write(packet)
-            sent += 1
+        where = {addr: self.carrier.target(addr) for addr in dict.fromkeys(addrs)}
+        rows: dict[Addr, list[int]] = {}  # by target, each in batch order
+        if len(where) == 1:
+            (target,) = where.values()
+            if target is not None:
+                rows[target] = list(range(len(batch)))
+        else:
+            for k, addr in enumerate(addrs):
+                if (target := where[addr]) is not None:
+                    rows.setdefault(target, []).append(k)
+        sent = 0
+        for target, chosen in rows.items():
+            part = batch if len(chosen) == len(batch) else batch.take(chosen)
+            seqs = self._codec(target).take_seqs(len(chosen))
+            packets = packer.packets(part, seqs, self.system_id, self.component_id)
+            went = self.carrier.send_all(packets, target)
+            if self.tlog is not None:
+                self.tlog.write_all(packets[:went])
+            sent += went
         self.sent += sent
         return sent
 

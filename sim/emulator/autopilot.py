@@ -361,12 +361,15 @@ class Autopilot:
 
     def _navigate(self, t: float, dt: float, kin: Kinematics) -> Demand:
         """The setpoint of the flown mode (PX4 navigator / flight tasks, simplified)."""
-        idle = Demand(DemandKind.IDLE, NAN3, NAN3, NAN3, self._yaw_hold, math.nan, Q_LEVEL, 0.0)
-        if not self.armed or t - self._armed_t < self.params["MPC_SPOOLUP_TIME"]:
-            return idle
-        if self.landed == LandedState.ON_GROUND and not self._wants_takeoff():
-            return idle
+        if (
+            not self.armed
+            or t - self._armed_t < self.params["MPC_SPOOLUP_TIME"]
+            or (self.landed == LandedState.ON_GROUND and not self._wants_takeoff())
+        ):
+            return Demand(DemandKind.IDLE, NAN3, NAN3, NAN3, self._yaw_hold, math.nan, Q_LEVEL, 0.0)
         mode = self.effective_mode()
+        if mode == Px4Mode.OFFBOARD and self._setpoint is not None:
+            return self._offboard_demand(dt)
         hold_xy = np.array([self._hold[0], self._hold[1], np.nan])
         if mode == Px4Mode.POSCTL:
             # Failsafe descend without RC: hold xy, sink at the failsafe rate.
@@ -386,8 +389,6 @@ class Autopilot:
                 self.mode = Px4Mode.AUTO_LOITER
                 self._hold = pos
             return self._track(pos)
-        if mode == Px4Mode.OFFBOARD and self._setpoint is not None:
-            return self._offboard_demand(dt)
         return self._track(self._hold)
 
     def _track(self, pos: np.ndarray, vel: np.ndarray = NAN3) -> Demand:

@@ -115,9 +115,9 @@ class Faults:
 
     def pass_through(self, t: float, sysid: int, direction: str, payload: Any) -> Any | None:
         """The payload if it goes out now, None if dropped or held (released by :meth:`due`)."""
-        link = self.links[sysid]
-        if link.clean():
+        if sysid not in self.faulty:
             return payload
+        link = self.links[sysid]
         rng = self._rng[sysid]
         if link.dead or rng.random() < getattr(link, f"loss_{direction}"):
             self.dropped += 1

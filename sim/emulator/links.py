@@ -110,9 +110,9 @@ class _Endpoint:
             elif (index := self.index_of.get(target)) is not None:
                 self.link.deliver(index, msg)
 
-    def send(self, data: bytes) -> None:
-        if self.socket is not None and self.socket.send(data, self.remote):
-            self.link.stats["tx"] += 1
+    def send(self, datagrams: list[bytes]) -> None:
+        if self.socket is not None:
+            self.link.stats["tx"] += self.socket.send_all(datagrams, self.remote)
 
 
 class Links:
@@ -126,6 +126,7 @@ class Links:
         self.signing_key = signing_key  # MAVLink 2 secret key every vehicle enforces, or None
         self.stats = {"rx": 0, "tx": 0, "malformed": 0, "rejected": 0}
         self._by_vehicle: list[_Endpoint] = []
+        self._shared: _Endpoint | None = None  # the one endpoint of every vehicle, if shared
 
     async def open_per_vehicle(
         self, bind: str, local_base: int, remote_host: str, remote_base: int, remote_max: int
@@ -147,6 +148,7 @@ class Links:
         ep = _Endpoint(self, list(range(len(self.sysids))), remote)
         await ep.open((bind, port))
         self._by_vehicle = [ep] * len(self.sysids)
+        self._shared = ep
 
     def local_ports(self) -> list[int]:
         """The bound port of each vehicle (useful with port 0 = any)."""
@@ -154,8 +156,11 @@ class Links:
         return [ep.socket.port for ep in self._by_vehicle if ep.socket is not None]
 
     def send(self, packets: list[tuple[int, bytes]]) -> None:
+        if self._shared is not None:
+            self._shared.send([data for _, data in packets])
+            return
         for i, data in packets:
-            self._by_vehicle[i].send(data)
+            self._by_vehicle[i].send([data])
 
     @property
     def send_errors(self) -> int:
