@@ -2,9 +2,10 @@
 
 A grid from ``python -m gcs mission new`` (everything in range of its neighbours, 952 edges),
 the whole fleet behind one UDP port as behind a MAVLink router, the minimal stream set. The
-emulator does not keep real time at 254 vehicles on a 2-core machine shared with the station
-(0.7x measured), so it runs at half speed and the station follows its clock; the station's own
-cost at this size is measured by ``python -m bench gcs``, not here.
+emulator keeps real time at 254 vehicles on a 2-core machine shared with the station, but with
+little margin (78-93 % of a core in flight, README "Ground station"), so it runs at half speed
+and the station follows its clock; the station's own cost at this size is measured by
+``python -m bench gcs``, not here.
 """
 
 from __future__ import annotations
