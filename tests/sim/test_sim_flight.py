@@ -12,8 +12,10 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mav
 
 from gcs.mavlink import px4
+from gcs.mavlink.codec import PeerCodec
 from gcs.mavlink.px4 import AckResult, LandedState, Px4Mode
 from sim.emulator.fleet import EmulatedFleet, FleetOptions
 from sim.model.disturbances import ErrorModel
@@ -248,3 +250,21 @@ def test_truth_goes_out_as_hil_state_quaternion_at_25_hz() -> None:
     # The truth sits on the ground at home; the estimate does not (EKF-like error).
     assert msg.alt == round(f.faces[1].home[2] * 1e3)
     assert f.tel.alt[1] != pytest.approx(f.faces[1].home[2], abs=1e-6)
+
+
+def test_a_stream_turned_on_while_every_stream_is_off_starts_at_once() -> None:
+    """The fleet leaves a vehicle unpolled while none of its streams is due (MavFace.quiet_until,
+    every tick when all are off): a SET_MESSAGE_INTERVAL must wake it, as PX4 starts the stream
+    at once, and only that vehicle."""
+    f = _fleet(2)
+    gcs = PeerCodec(255, 190)
+    _run(f, 0.5)
+    assert f.tick() == [[]]  # every stream off
+    lpn = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    on = mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, lpn, 100_000, 0, 0, 0, 0, 0
+    )
+    (ack,) = [m for _, p in f.receive(0, on) for m in gcs.decode(p)[0]]
+    assert (ack.get_type(), ack.result) == ("COMMAND_ACK", AckResult.ACCEPTED)
+    sent = [(i, m.get_type()) for _ in range(95) for i, p in f.tick()[0] for m in gcs.decode(p)[0]]
+    assert sent == [(0, "LOCAL_POSITION_NED")] * 10  # at 10 Hz from the tick after, 0.95 s
