@@ -283,14 +283,9 @@ class Link:
             return sum(self.send(m, a) for m, a in zip(packer.messages(batch), addrs, strict=True))
         where = {addr: self.carrier.target(addr) for addr in dict.fromkeys(addrs)}
         rows: dict[Addr, list[int]] = {}  # by target, each in batch order
-        if len(where) == 1:
-            (target,) = where.values()
-            if target is not None:
-                rows[target] = list(range(len(batch)))
-        else:
-            for k, addr in enumerate(addrs):
-                if (target := where[addr]) is not None:
-                    rows.setdefault(target, []).append(k)
+        for k, addr in enumerate(addrs):
+            if (target := where[addr]) is not None:
+                rows.setdefault(target, []).append(k)
         sent = 0
         for target, chosen in rows.items():
             part = batch if len(chosen) == len(batch) else batch.take(chosen)

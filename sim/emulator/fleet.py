@@ -240,12 +240,8 @@ class EmulatedFleet:
         self._errors.step(opts.control_dt)
         self.tel = self._estimate(self._accel)
         batched: list[tuple[int, int, int]] = []
-        t, tel = self.t, self.tel
         for i, face in enumerate(self.faces):
-            if t < face.quiet_until:  # no stream due: half the ticks of a 50 Hz stream set
-                face.telemetry = tel
-            else:
-                self._collect(out, i, face.poll(t, tel, batched))
+            self._collect(out, i, face.poll(self.t, self.tel, batched))
         self._frame_batched(out, batched)
         return out
 
@@ -262,9 +258,8 @@ class EmulatedFleet:
             seqs = [self.faces[i].channels[link].codec.take_seq() for i, link in rows]
             sysids = [self.sysids[i] for i in vehicles]
             packets = packer.packets(batch, seqs, sysids, px4.MAV_COMP_ID_AUTOPILOT1)
-            faulty = self.faults.faulty
             for (i, link), packet in zip(rows, packets, strict=True):
-                if link == API and faulty and self.sysids[i] in faulty:
+                if link == API:
                     out[API] += self._outgoing(i, [packet])
                 else:
                     out[link].append((i, packet))

@@ -165,10 +165,7 @@ class MavFace:
             for r in rates
         ]
         self._out = self.channels[API]  # where replies go: the link last handled
-        # The fleet's latest estimate: poll() takes it, and the fleet hands it over when it skips
-        # poll() because nothing is due before ``quiet_until`` (emulator time).
-        self.telemetry: Telemetry | None = None
-        self.quiet_until = 0.0
+        self._tel: Telemetry | None = None
         self._text_id = 0
         self._ping_seq = 0
         # The fleet writes the controller's attitude / thrust setpoint here each control tick.
@@ -210,7 +207,7 @@ class MavFace:
         """Every stream message due at ``t`` (intervals in emulator time), per link. With
         ``batched``, the :data:`BATCHED` ones of an unsigned link are left to the fleet to frame
         for every vehicle at once (:func:`state_rows`): (message id, vehicle, link) appended."""
-        self.telemetry = tel
+        self._tel = tel
         packed: dict[int, tuple[mav.MAVLink_message, bytes]] = {}  # this tick's, by message id
         for link, ch in enumerate(self.channels):
             for msgid in ch.schedule.take_due(t):
@@ -224,7 +221,6 @@ class MavFace:
                     ch.packets.append(done[1])
                 else:  # due on an earlier link this tick: the same message, our sequence
                     ch.packets.append(ch.codec.resequence(*done))
-        self.quiet_until = min(ch.schedule.next_due for ch in self.channels)
         return [ch.flush() for ch in self.channels]
 
     def drop_gcs_link(self) -> None:
@@ -244,7 +240,6 @@ class MavFace:
         if msgid not in self._builders:
             return AckResult.DENIED
         self._out.schedule.set(t, msgid, None if interval_us < 0 else interval_us * 1e-6)
-        self.quiet_until = min(self.quiet_until, self._out.schedule.next_due)
         return AckResult.ACCEPTED
 
     # ------------------------------------------------------------------ input
@@ -410,8 +405,8 @@ class MavFace:
     # ------------------------------------------------------------------ message builders
     @property
     def tel(self) -> Telemetry:
-        assert self.telemetry is not None, "poll() supplies telemetry before anything is sent"
-        return self.telemetry
+        assert self._tel is not None, "poll() supplies telemetry before anything is sent"
+        return self._tel
 
     def _heartbeat(self, t: float) -> mav.MAVLink_message:
         base, custom, status = self.autopilot.heartbeat(t)

@@ -27,11 +27,11 @@ class Schedule:
         }
         self.interval: dict[int, float] = dict(self.default)  # period of each stream on, s
         self._due: dict[int, float] = dict.fromkeys(self.interval, 0.0)
-        self.next_due = 0.0  # the earliest message's due time (inf: every stream off)
+        self._next_due = 0.0
 
     def take_due(self, t: float) -> list[int]:
         """The message ids due at ``t``, each then scheduled one interval after its slot."""
-        if t < self.next_due:
+        if t < self._next_due:
             return []
         due_now = []
         for msgid, due in self._due.items():
@@ -40,7 +40,7 @@ class Schedule:
                 # Keep the phase: the next message is one interval after the previous slot.
                 self._due[msgid] = due + interval if t - due < interval else t + interval
                 due_now.append(msgid)
-        self.next_due = min(self._due.values(), default=math.inf)
+        self._next_due = min(self._due.values(), default=math.inf)
         return due_now
 
     def set(self, t: float, msgid: int, period_s: float | None) -> None:
@@ -52,10 +52,10 @@ class Schedule:
         else:
             self.interval[msgid] = self.default[msgid] if period_s == 0 else period_s
             self._due[msgid] = t
-        self.next_due = min(self._due.values(), default=math.inf)
+        self._next_due = min(self._due.values(), default=math.inf)
 
     def stop_all(self) -> None:
         """Every stream off (for runs that read the fleet directly)."""
         self.interval.clear()
         self._due.clear()
-        self.next_due = math.inf
+        self._next_due = math.inf

@@ -253,9 +253,8 @@ def test_truth_goes_out_as_hil_state_quaternion_at_25_hz() -> None:
 
 
 def test_a_stream_turned_on_while_every_stream_is_off_starts_at_once() -> None:
-    """The fleet leaves a vehicle unpolled while none of its streams is due (MavFace.quiet_until,
-    every tick when all are off): a SET_MESSAGE_INTERVAL must wake it, as PX4 starts the stream
-    at once, and only that vehicle."""
+    """A vehicle with every stream off sends nothing; a SET_MESSAGE_INTERVAL starts the stream
+    at once, as PX4 does, and only on that vehicle."""
     f = _fleet(2)
     gcs = PeerCodec(255, 190)
     _run(f, 0.5)
