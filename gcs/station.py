@@ -58,6 +58,17 @@ EVENTS_LOG = "events.log"
 STYLES = {"detail": "dim", "info": "", "warning": "yellow", "error": "bold red"}
 
 
+@dataclass
+class _Pacing:
+    """A link that can be read once a tick (Link.pace) and whether it is; the wall time and
+    the link's datagram count at its last read, which give its traffic a period."""
+
+    link: Link
+    paced: bool
+    t: float
+    total: int
+
+
 def default_urls(n: int) -> list[str]:
     """PX4 SITL's multi-instance layout: listen on 14540 + i for instance i (capped at 14549)."""
     ports = dict.fromkeys(px4.api_remote_port(i) for i in range(n))
@@ -141,7 +152,7 @@ class Station:
             options.log_dir, mission.name, options.command, self.rate_hz, self.fleet
         )
         self.links: list[Link] = []
-        self._paced: list[Link] = []  # read once a tick (Link.pace), not on arrival
+        self._pacing: list[_Pacing] = []  # the links that can be read once a tick
         self.routes: dict[int, tuple[Link, Addr]] = {}
         self.tlog: Tlog | None = None
         self.events: IO[str] | None = None  # every notice and step, as it came
@@ -302,20 +313,42 @@ class Station:
                 vehicle.send(msg)
             self._flush_vehicle(vehicle)
 
-    def _read_paced(self, on_time: bool) -> None:
-        """Take what the paced links hold (gcs.mavlink.datagrams: one wake-up a tick). A link
-        whose period's traffic, on a tick on time, fills half of what its kernel buffer holds
-        goes back to reading on arrival: the buffer would drop datagrams before the next tick."""
-        for link in list(self._paced):
-            count, capacity = link.read_now()
-            if on_time and count > capacity // 2:
-                link.pace(False)
-                self._paced.remove(link)
+    def _pace(self, links: list[Link], now: float) -> None:
+        """Read ``links`` once a tick where they can be (gcs.mavlink.datagrams: one wake-up a
+        tick, where every burst cost one); ``now``: wall seconds (time.monotonic())."""
+        self._pacing = [
+            _Pacing(link, True, now, link.read_now()[0]) for link in links if link.pace(True)
+        ]
+
+    def _read_paced(self, now: float) -> None:
+        """Take what the paced links hold, at wall time ``now``. A link whose traffic a period
+        fills half of what its kernel buffer holds goes back to reading on arrival: the buffer
+        would drop datagrams before the next tick. It is read once a tick again when its
+        traffic falls under a quarter (PX4's default streams at connection, then the few the
+        station asks for). The traffic is a rate over the time since the last read, so a
+        backlog (what queued while the station started or a tick was held up) is not taken for
+        one period's."""
+        period = 1.0 / (self.rate_hz * self.clock.scale)
+        for pacing in self._pacing:
+            total, capacity = pacing.link.read_now()
+            per_period = (total - pacing.total) * period / max(now - pacing.t, period)
+            pacing.t, pacing.total = now, total
+            url = pacing.link.endpoint.url
+            if pacing.paced and per_period > capacity // 2:
                 self.console.print(
-                    f"[yellow]{link.endpoint.url}: {count} datagrams in one period, more than half "
-                    f"of what its receive buffer holds (~{capacity}); reading them on arrival "
-                    "(a larger net.core.rmem_max lets the GCS read once a tick)[/]"
+                    f"[yellow]{url}: {per_period:.0f} datagrams a period, more than half of what "
+                    f"its receive buffer holds (~{capacity}); reading them on arrival (a larger "
+                    "net.core.rmem_max lets the GCS read once a tick)[/]"
                 )
+            elif not pacing.paced and per_period < capacity // 4:
+                self.console.print(
+                    f"[dim]{url}: {per_period:.0f} datagrams a period, under a quarter of its "
+                    "receive buffer; reading them once a tick again[/]"
+                )
+            else:
+                continue
+            pacing.paced = not pacing.paced
+            pacing.link.pace(pacing.paced)
 
     def _heartbeat(self) -> None:
         msg = mavlink.MAVLink_heartbeat_message(
@@ -358,7 +391,7 @@ class Station:
                 )
                 self.links.append(await link.open())
             if not self.options.vehicle_clock:  # a vehicle clock only moves as states come in
-                self._paced = [link for link in self.links if link.pace(True)]
+                self._pace(self.links, time.monotonic())
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(signal.SIGINT, self._interrupt)
             await self._schedule()
@@ -422,7 +455,7 @@ class Station:
         with live if show else contextlib.nullcontext():
             while not self._stop.is_set() and not self.sequence.finished:
                 jitter_ms = await self.clock.wait_until(k * period)
-                self._read_paced(on_time=jitter_ms < 500.0 * period)
+                self._read_paced(time.monotonic())
                 now = self.clock.now()
                 if now >= next_heartbeat:
                     next_heartbeat = now + HEARTBEAT_PERIOD_S

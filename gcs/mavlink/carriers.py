@@ -105,7 +105,8 @@ class _Carrier:
         return False
 
     def read_now(self) -> tuple[int, int]:
-        """(datagrams read and delivered now, about how many the kernel buffer holds)."""
+        """Read and deliver what waits (a paced carrier); (datagrams read since it opened, now
+        or on arrival; about how many the kernel buffer holds)."""
         return 0, 0
 
     def close(self) -> None:
@@ -160,7 +161,8 @@ class _Datagrams(_Carrier):
     def read_now(self) -> tuple[int, int]:
         if self.socket is None:
             return 0, 0
-        return self.socket.read_now(), self.socket.buffer_datagrams
+        self.socket.read_now()
+        return self.socket.datagrams, self.socket.buffer_datagrams
 
     def close(self) -> None:
         if self.socket is not None:

@@ -62,6 +62,7 @@ class DatagramSocket:
         self.connected = connected
         self.errors = 0  # ICMP errors reported (nobody listening at a destination)
         self.wakeups = 0  # reads that found datagrams: datagrams / wakeups is the batch size
+        self.datagrams = 0  # read since it opened, on readiness or by read_now
         self._reader: asyncio.Task[None] | None = None  # without add_reader (proactor)
         self._loop: asyncio.AbstractEventLoop | None = None  # watching the socket (add_reader)
         self.paced = False  # read by its owner (read_now), not on readiness
@@ -185,6 +186,7 @@ class DatagramSocket:
         return batch
 
     def _deliver(self, batch: list[tuple[bytes, Addr]]) -> None:
+        self.datagrams += len(batch)
         if self.on_batch is not None:
             self._guarded(self.on_batch, batch)  # a bug loses the rest of its burst
             return

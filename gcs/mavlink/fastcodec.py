@@ -37,6 +37,11 @@ API::
     frames = split(data)            # Frames: rows (8, chunks) int64, one column per chunk
     hot = hot_states(data, frames)  # HotStates: ids (k, 4) int64, values (k, 8) float64
     frames, hot = decode(data)      # both in one compiled call (the cheapest per datagram)
+    rows = payloads(data, frames, chunks, msgid)  # any message's fields, one row per frame
+
+:func:`payloads` reads the frames of one message straight into a numpy structured array laid
+out as the wire payload (pymavlink's struct format, little-endian, packed), for a receiver that
+takes a message at rate (the emulator's setpoints) without a message object per frame.
 
 ``HotStates.values[:, 0]`` is time_boot_ms; columns 1-7 are, per ``kind`` (the message id):
 LOCAL_POSITION_NED (32) x, y, z, vx, vy, vz, NaN; ATTITUDE (30) roll, pitch, yaw, rollspeed,
@@ -52,6 +57,7 @@ unchecked, as pymavlink does.
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -375,6 +381,56 @@ def decode_datagrams(datagrams: Sequence[bytes]) -> tuple[bytes, Datagrams]:
     ends = np.cumsum(np.fromiter(map(len, datagrams), dtype=np.int64, count=len(datagrams)))
     rows, clean, index, values = _decode_datagrams(_as_array(joined), ends, CRC_EXTRA)
     return joined, Datagrams(Frames(rows[:8]), rows[8], clean, HotStates(index, values))
+
+
+_STRUCT_TO_NUMPY = {
+    "B": "u1", "b": "i1", "H": "u2", "h": "i2", "I": "u4", "i": "i4",
+    "Q": "u8", "q": "i8", "f": "f4", "d": "f8", "c": "S1", "s": "S",
+}  # fmt: skip
+
+
+def payload_dtype(msgid: int) -> np.dtype:
+    """The wire payload of message ``msgid`` as a packed little-endian numpy dtype: pymavlink's
+    struct format, its field names (``ordered_fieldnames``), arrays as sub-arrays."""
+    cls = mavlink.mavlink_map[msgid]
+    codes = re.findall(r"(\d*)([a-zA-Z])", cls.unpacker.format.lstrip("<"))
+    fields: list[tuple[str, str] | tuple[str, str, int]] = []
+    for name, (count, code), length in zip(
+        cls.ordered_fieldnames, codes, cls.array_lengths, strict=True
+    ):
+        if code == "s":  # char[n]: one n-byte string
+            fields.append((name, f"S{count}"))
+        elif length:
+            fields.append((name, "<" + _STRUCT_TO_NUMPY[code], length))
+        else:
+            fields.append((name, "<" + _STRUCT_TO_NUMPY[code]))
+    dtype = np.dtype(fields)
+    assert dtype.itemsize == cls.unpacker.size, f"{cls.msgname}: numpy and struct disagree"
+    return dtype
+
+
+def payloads(data: bytes, frames: Frames, chunks: np.ndarray, msgid: int) -> np.ndarray:
+    """The fields of the :data:`OK` frames ``chunks`` of ``frames`` (:func:`split` of ``data``),
+    all of message ``msgid``: one row of :func:`payload_dtype` per frame, each payload
+    zero-padded to its full length (MAVLink 2 trims trailing zeros), as pymavlink reads it.
+    Values are the wire's, bit for bit; the caller checks what it needs (status, signing)."""
+    dtype = payload_dtype(msgid)
+    width = dtype.itemsize
+    buf = np.frombuffer(data + bytes(width), dtype=np.uint8)  # the padding: no read past the end
+    offset, length = frames.offset[chunks], frames.length[chunks]
+    v2 = buf[offset] == _MAGIC_V2
+    first = offset + np.where(v2, 10, 6)
+    size = length - np.where(v2, 12, 8) - _SIGNATURE_LEN * frames.signed[chunks]
+    column = np.arange(width)
+    raw = np.where(column < size[:, None], buf[first[:, None] + column], 0).astype(np.uint8)
+    return raw.view(dtype).ravel()
+
+
+def message(msgid: int, row: np.void) -> mavlink.MAVLink_message:
+    """The pymavlink message of one :func:`payloads` row (for a receiver's rare paths)."""
+    values = dict(zip(row.dtype.names or (), row.tolist(), strict=True))
+    cls = mavlink.mavlink_map[msgid]
+    return cls(**{name: values[name] for name in cls.fieldnames})
 
 
 def _as_array(data: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:

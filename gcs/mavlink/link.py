@@ -304,8 +304,8 @@ class Link:
         return self.carrier.pace(paced)
 
     def read_now(self) -> tuple[int, int]:
-        """Take everything waiting now (a paced link): (datagrams read, about how many the
-        kernel's buffer holds)."""
+        """Take everything waiting now (a paced link): (datagrams read since it opened, now or
+        on arrival; about how many the kernel's buffer holds)."""
         return self.carrier.read_now()
 
     def close(self) -> None:

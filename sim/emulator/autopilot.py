@@ -89,6 +89,66 @@ NAN3 = np.full(3, np.nan)
 Q_LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 
 
+class Trajectories(NamedTuple):
+    """k SET_POSITION_TARGET_LOCAL_NED as trajectory setpoints (local NED, NaN = free), or why
+    PX4 refuses one (``text``: its CRITICAL STATUSTEXT; None for a valid setpoint)."""
+
+    pos: np.ndarray  # (k, 3)
+    vel: np.ndarray  # (k, 3)
+    acc: np.ndarray  # (k, 3)
+    yaw: np.ndarray  # (k,) NaN = ignored
+    yaw_rate: np.ndarray  # (k,)
+    text: list[str | None]
+
+
+def trajectory_setpoints(
+    frame: np.ndarray,
+    type_mask: np.ndarray,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    acc: np.ndarray,
+    yaw: np.ndarray,
+    yaw_rate: np.ndarray,
+    heading: np.ndarray,
+) -> Trajectories:
+    """k SET_POSITION_TARGET_LOCAL_NED (fields as arrays, one row each) as PX4's
+    mavlink_receiver decodes them: an ignore bit makes its axis free (NaN); MAV_FRAME_BODY_NED
+    turns velocity and acceleration by the vehicle's ``heading`` (PX4: velocity by yaw only,
+    acceleration by the full attitude, here yaw: level to first order), drops position, and
+    takes an axis triple only whole; other frames, a force setpoint and a setpoint with nothing
+    set are refused."""
+    mask = np.asarray(type_mask, dtype=np.int64)
+    ignore = ((mask[:, None] >> np.arange(9)) & 1).astype(bool)
+    p = np.where(ignore[:, 0:3], np.nan, pos)
+    v = np.where(ignore[:, 3:6], np.nan, vel)
+    a = np.where(ignore[:, 6:9], np.nan, acc)
+    body: np.ndarray = np.asarray(frame) == px4.MAV_FRAME_BODY_NED
+    if body.any():
+        c, s = np.cos(heading), np.sin(heading)
+        rot = np.zeros((len(mask), 3, 3))
+        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
+        v_free = np.any(ignore[:, 3:6], axis=1, keepdims=True)  # an axis triple only whole
+        a_free = np.any(ignore[:, 6:9], axis=1, keepdims=True)
+        v_body = np.where(v_free, np.nan, (rot @ vel[..., None])[..., 0])
+        a_body = np.where(a_free, np.nan, (rot @ acc[..., None])[..., 0])
+        p = np.where(body[:, None], np.nan, p)
+        v = np.where(body[:, None], v_body, v)
+        a = np.where(body[:, None], a_body, a)
+    has_acc = ~np.isnan(a).all(1)
+    force = has_acc & (mask & px4.TYPEMASK_FORCE_SET != 0)
+    empty = np.isnan(p).all(1) & np.isnan(v).all(1) & ~has_acc
+    supported = body | (np.asarray(frame) == px4.MAV_FRAME_LOCAL_NED)
+    text: list[str | None] = [None] * len(mask)
+    for k in np.flatnonzero(~supported | force | empty).tolist():
+        if not supported[k]:
+            text[k] = px4.offboard_frame_unsupported_text(int(frame[k]))
+        else:
+            text[k] = px4.TEXT_OFFBOARD_FORCE if force[k] else px4.TEXT_OFFBOARD_INVALID
+    y = np.where(mask & px4.TYPEMASK_YAW_IGNORE != 0, np.nan, yaw)
+    yr = np.where(mask & px4.TYPEMASK_YAW_RATE_IGNORE != 0, np.nan, yaw_rate)
+    return Trajectories(p, v, a, y, yr, text)
+
+
 class Autopilot:
     """PX4's mode, arming, failsafe and setpoint logic for one vehicle."""
 
@@ -254,32 +314,34 @@ class Autopilot:
         yaw_rate: float,
     ) -> list[Text]:
         """SET_POSITION_TARGET_LOCAL_NED as PX4's mavlink_receiver decodes it."""
-        ignore = [bool(type_mask & (1 << b)) for b in range(9)]
-        if frame == px4.MAV_FRAME_LOCAL_NED:
-            p = np.where(ignore[0:3], np.nan, pos)
-            v = np.where(ignore[3:6], np.nan, vel)
-            a = np.where(ignore[6:9], np.nan, acc)
-        elif frame == px4.MAV_FRAME_BODY_NED:
-            # PX4: velocity rotated by yaw only, acceleration by the full attitude (here yaw: the
-            # attitude is level to first order), position not supported in this frame.
-            c, s = math.cos(self._kin.yaw), math.sin(self._kin.yaw)
-            rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            p = NAN3
-            v = NAN3 if any(ignore[3:6]) else rot @ np.where(ignore[3:6], 0.0, vel)
-            a = NAN3 if any(ignore[6:9]) else rot @ np.where(ignore[6:9], 0.0, acc)
-        else:
-            return [Text(Severity.CRITICAL, px4.offboard_frame_unsupported_text(frame))]
-        has_acc = not np.all(np.isnan(a))
-        if has_acc and type_mask & px4.TYPEMASK_FORCE_SET:
-            return [Text(Severity.CRITICAL, px4.TEXT_OFFBOARD_FORCE)]
-        if np.all(np.isnan(p)) and np.all(np.isnan(v)) and not has_acc:
-            return [Text(Severity.CRITICAL, px4.TEXT_OFFBOARD_INVALID)]
-        y = math.nan if type_mask & px4.TYPEMASK_YAW_IGNORE else float(yaw)
-        yr = math.nan if type_mask & px4.TYPEMASK_YAW_RATE_IGNORE else float(yaw_rate)
+        one = trajectory_setpoints(
+            np.array([frame]),
+            np.array([type_mask]),
+            np.asarray(pos, float)[None],
+            np.asarray(vel, float)[None],
+            np.asarray(acc, float)[None],
+            np.array([yaw], float),
+            np.array([yaw_rate], float),
+            np.array([self.heading]),
+        )
+        if one.text[0] is not None:
+            return [Text(Severity.CRITICAL, one.text[0])]
+        yaw_sp, yaw_rate_sp = float(one.yaw[0]), float(one.yaw_rate[0])
+        self.take_trajectory(t, one.pos[0], one.vel[0], one.acc[0], yaw_sp, yaw_rate_sp)
+        return []
+
+    @property
+    def heading(self) -> float:
+        """The estimated yaw (NED, rad) a body-frame setpoint is turned by."""
+        return self._kin.yaw
+
+    def take_trajectory(
+        self, t: float, p: np.ndarray, v: np.ndarray, a: np.ndarray, yaw: float, yaw_rate: float
+    ) -> None:
+        """A valid trajectory setpoint (:func:`trajectory_setpoints`), flown in OFFBOARD."""
         self._offboard_signal_received(t)
         if self.mode == Px4Mode.OFFBOARD:
-            self._setpoint = Demand(DemandKind.TRAJECTORY, p, v, a, y, yr, Q_LEVEL, 0.0)
-        return []
+            self._setpoint = Demand(DemandKind.TRAJECTORY, p, v, a, yaw, yaw_rate, Q_LEVEL, 0.0)
 
     def attitude_target(self, t: float, type_mask: int, q: np.ndarray, thrust: float) -> list[Text]:
         """SET_ATTITUDE_TARGET: attitude quaternion (FRD in NED) + normalised thrust, PX4's

@@ -31,16 +31,24 @@ of Eq. 4 that earlier versions flew, for teaching and debugging.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mav
 
 from gcs.core import frames
 from gcs.core.law import thrust_to_attitude
-from gcs.mavlink import packer, px4
-from sim.emulator.autopilot import Autopilot, DemandKind, Kinematics, Text
+from gcs.mavlink import fastcodec, packer, px4
+from sim.emulator.autopilot import (
+    Autopilot,
+    DemandKind,
+    Kinematics,
+    Text,
+    trajectory_setpoints,
+)
 from sim.emulator.control import gains_from_params, position_control
 from sim.emulator.faults import Faults
 from sim.emulator.mavface import API, BATCHED, GCS, MavFace, state_rows
@@ -52,7 +60,9 @@ from sim.model.inner import InnerLoop, ideal_loop, px4_loop
 from sim.model.plant import advance
 from sim.model.reference import new_reference
 
+GOLDEN_FRACTION = (math.sqrt(5.0) - 1.0) / 2.0
 TRUTH_RATE_HZ = 25.0  # SIH's HIL_STATE_QUATERNION on its display link
+SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 Datagrams = list[tuple[int, bytes]]  # (vehicle index, one packet) to send on one link
 
 
@@ -71,6 +81,9 @@ class FleetOptions:
     command_delay_s: float = 0.0  # from the attitude / thrust setpoint to the rotors (s)
     # PX4 SITL's second MAVLink instance per vehicle, with these stream rates (sim serve: on)
     gcs_link: dict[str, float] | None = None
+    # The vehicles start their streams spread over this long (s), as PX4 instances booted one
+    # after another do; 0: all in the same tick (a 1 Hz message of every vehicle at once).
+    stream_spread_s: float = 1.0
 
     def idealised(self) -> FleetOptions:
         """The same options on the ideal vehicle: Eq. 4 without drag, damping or thrust lag,
@@ -84,6 +97,12 @@ class FleetOptions:
             errors=ErrorModel.ideal(),
             command_delay_s=0.0,
         )
+
+
+def stream_phase(i: int, spread_s: float) -> float:
+    """When vehicle ``i`` starts its streams (s): the golden-ratio sequence over ``spread_s``, so
+    any number of vehicles is spread evenly, and each keeps its phase as the fleet grows."""
+    return (i * GOLDEN_FRACTION) % 1.0 * spread_s
 
 
 class EmulatedFleet:
@@ -130,7 +149,16 @@ class EmulatedFleet:
         self.params = [Params(s) for s in sysids]
         self.autopilots = [Autopilot(s, p) for s, p in zip(sysids, self.params, strict=True)]
         self.faces = [
-            MavFace(s, i, ap, p, (float(lat[i]), float(lon[i]), float(alt[i])), unix_boot_s, gcs)
+            MavFace(
+                s,
+                i,
+                ap,
+                p,
+                (float(lat[i]), float(lon[i]), float(alt[i])),
+                unix_boot_s,
+                gcs,
+                stream_phase(i, options.stream_spread_s),
+            )
             for i, (s, ap, p) in enumerate(zip(sysids, self.autopilots, self.params, strict=True))
         ]
         self.faults = Faults(sysids, options.seed)
@@ -193,6 +221,33 @@ class EmulatedFleet:
         if held is None:
             return []
         return self._outgoing(i, self.faces[i].handle(self.t, msg))
+
+    def receive_position_targets(self, vehicles: list[int], rows: np.ndarray) -> Datagrams:
+        """SET_POSITION_TARGET_LOCAL_NED on the API link for ``vehicles`` (one
+        :func:`gcs.mavlink.fastcodec.payloads` row each, in arrival order), as :meth:`receive`
+        takes each: decoded at once (:func:`trajectory_setpoints`), each valid one taken by its
+        autopilot; one PX4 refuses, or one for a vehicle under faults, goes through
+        :meth:`receive` as a message. Returns the replies."""
+        aps = self.autopilots
+        sp = trajectory_setpoints(
+            rows["coordinate_frame"],
+            rows["type_mask"],
+            np.stack([rows["x"], rows["y"], rows["z"]], 1).astype(float),
+            np.stack([rows["vx"], rows["vy"], rows["vz"]], 1).astype(float),
+            np.stack([rows["afx"], rows["afy"], rows["afz"]], 1).astype(float),
+            rows["yaw"].astype(float),
+            rows["yaw_rate"].astype(float),
+            np.array([aps[i].heading for i in vehicles]),
+        )
+        yaw, yaw_rate = sp.yaw.tolist(), sp.yaw_rate.tolist()
+        faulty = self.faults.faulty
+        out: Datagrams = []
+        for k, i in enumerate(vehicles):
+            if sp.text[k] is not None or self.sysids[i] in faulty:
+                out += self.receive(i, fastcodec.message(SETPOINT, rows[k]))
+            else:
+                aps[i].take_trajectory(self.t, sp.pos[k], sp.vel[k], sp.acc[k], yaw[k], yaw_rate[k])
+        return out
 
     def _collect(self, out: list[Datagrams], i: int, per_link: list[list[bytes]]) -> None:
         """Vehicle ``i``'s packets of each link into ``out``, the API link's through the

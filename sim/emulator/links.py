@@ -33,14 +33,21 @@ from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from gcs.mavlink import px4
+from gcs.mavlink import fastcodec, px4
 from gcs.mavlink.codec import PeerCodec, signing_rejection
 from gcs.mavlink.datagrams import DatagramSocket
 
 Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
+# (vehicle indices, their SET_POSITION_TARGET_LOCAL_NED as fastcodec.payloads rows, in order)
+DeliverSetpoints = Callable[[list[int], np.ndarray], None]
+SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+# Datagrams a burst from which numpy reads the setpoints: measured, one datagram costs 12 us in
+# pymavlink and 54 us in numpy, 254 cost 3 ms and 0.19 ms.
+FAST_BURST = 8
 
 # Messages PX4 accepts unsigned (or wrongly signed) while it enforces signing: the allowlist of
 # v1.17's src/modules/mavlink/mavlink_sign_control.cpp. (v1.18 adds HEARTBEAT; a GCS heartbeat
@@ -84,8 +91,14 @@ class _Endpoint:
         self.socket: DatagramSocket | None = None
 
     async def open(self, local: Address) -> None:
+        fast = self.link.deliver_setpoints is not None and self.link.signing_key is None
+        if fast:  # compiled now (seconds on a cold cache), not while the vehicles fly
+            fastcodec.decode_datagrams([b""])
         try:
-            self.socket = await DatagramSocket.open(self.received, local=local)
+            if fast:
+                self.socket = await DatagramSocket.open(local=local, on_batch=self.received_batch)
+            else:
+                self.socket = await DatagramSocket.open(self.received, local=local)
         except OSError as exc:
             raise OSError(exc.errno, f"cannot bind {local[0]}:{local[1]}: {exc.strerror}") from exc
 
@@ -110,6 +123,56 @@ class _Endpoint:
             elif (index := self.index_of.get(target)) is not None:
                 self.link.deliver(index, msg)
 
+    def received_batch(self, batch: list[tuple[bytes, Address]]) -> None:
+        """A burst of datagrams, in order, as :meth:`received` takes each, but a datagram that
+        is one clean SET_POSITION_TARGET_LOCAL_NED (every setpoint of a healthy ground station)
+        for one of this socket's vehicles is read without a message object: split, checked and
+        read in numpy (:func:`gcs.mavlink.fastcodec.decode_datagrams`, ``payloads``), a run of
+        them handed to the fleet in one call (a burst of :data:`FAST_BURST` or more). Without a
+        signing key only."""
+        deliver = self.link.deliver_setpoints
+        assert deliver is not None
+        joined, found = b"", None
+        if len(batch) >= FAST_BURST:  # pymavlink is the cheaper for a few (one vehicle's port)
+            joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
+        if found is None or not len(found.frames.msgid):
+            for data, addr in batch:
+                self.received(data, addr)
+            return
+        frames = found.frames
+        per_datagram = np.bincount(found.datagram, minlength=len(batch))
+        first = np.searchsorted(found.datagram, np.arange(len(batch)))
+        first = np.minimum(first, len(frames.msgid) - 1)
+        fast = np.flatnonzero(found.clean & (per_datagram == 1) & (frames.msgid[first] == SETPOINT))
+        rows = fastcodec.payloads(joined, frames, first[fast], SETPOINT)
+        targets = rows["target_system"].tolist()
+        if len(self.indices) == 1:  # one vehicle: PX4 takes its own id and 0 (MavFace.handle)
+            mine = {0: self.indices[0], self.link.sysids[self.indices[0]]: self.indices[0]}
+        else:  # a broadcast goes the message way, to every vehicle on the port
+            mine = self.index_of
+        vehicle_of = {
+            d: (k, v)
+            for k, (d, target) in enumerate(zip(fast.tolist(), targets, strict=True))
+            if (v := mine.get(target)) is not None
+        }
+        run: list[tuple[int, int]] = []  # (row, vehicle) of the setpoints waiting, in order
+
+        def hand_on() -> None:
+            if run:
+                deliver([v for _, v in run], rows[[k for k, _ in run]])
+                run.clear()
+
+        for d, (data, addr) in enumerate(batch):
+            taken = vehicle_of.get(d)
+            if taken is None:
+                hand_on()
+                self.received(data, addr)
+                continue
+            self.link.stats["rx"] += 1
+            self.remote = addr  # PX4 answers whoever spoke last (no key: every valid datagram)
+            run.append(taken)
+        hand_on()
+
     def send(self, datagrams: list[bytes]) -> None:
         if self.socket is not None:
             self.link.stats["tx"] += self.socket.send_all(datagrams, self.remote)
@@ -119,10 +182,15 @@ class Links:
     """Every vehicle's UDP endpoint; :meth:`send` routes a vehicle's datagram to its socket."""
 
     def __init__(
-        self, sysids: list[int], deliver: Deliver, signing_key: bytes | None = None
+        self,
+        sysids: list[int],
+        deliver: Deliver,
+        signing_key: bytes | None = None,
+        deliver_setpoints: DeliverSetpoints | None = None,
     ) -> None:
         self.sysids = sysids
         self.deliver = deliver
+        self.deliver_setpoints = deliver_setpoints  # None: every message through ``deliver``
         self.signing_key = signing_key  # MAVLink 2 secret key every vehicle enforces, or None
         self.stats = {"rx": 0, "tx": 0, "malformed": 0, "rejected": 0}
         self._by_vehicle: list[_Endpoint] = []

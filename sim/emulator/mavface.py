@@ -121,6 +121,7 @@ class MavFace:
         home: tuple[float, float, float],
         unix_boot_s: float,
         gcs_link: dict[str, float] | None = None,
+        stream_phase_s: float = 0.0,
     ) -> None:
         self.sysid = sysid
         self.index = index  # row of this vehicle in the fleet's telemetry arrays
@@ -161,7 +162,10 @@ class MavFace:
         if gcs_link is not None:
             rates.append(gcs_link)
         self.channels = [
-            Channel(PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1), Schedule(r, self._builders))
+            Channel(
+                PeerCodec(sysid, px4.MAV_COMP_ID_AUTOPILOT1),
+                Schedule(r, self._builders, stream_phase_s),
+            )
             for r in rates
         ]
         self._out = self.channels[API]  # where replies go: the link last handled

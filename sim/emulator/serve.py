@@ -283,7 +283,12 @@ async def _serve(args: argparse.Namespace, fleet: EmulatedFleet, signing_key: by
         stop.set()
 
     loop.set_exception_handler(on_error)
-    links = Links(fleet.sysids, lambda i, msg: links.send(fleet.receive(i, msg)), signing_key)
+    links = Links(
+        fleet.sysids,
+        lambda i, msg: links.send(fleet.receive(i, msg)),
+        signing_key,
+        lambda vehicles, rows: links.send(fleet.receive_position_targets(vehicles, rows)),
+    )
     gcs_links = Links(
         fleet.sysids, lambda i, msg: gcs_links.send(fleet.receive(i, msg, GCS)), signing_key
     )

@@ -278,3 +278,78 @@ def test_crc_table() -> None:
     assert fastcodec.CRC_EXTRA[0] == mavlink.MAVLink_heartbeat_message.crc_extra
     assert fastcodec.CRC_EXTRA[32] == 185
     assert (fastcodec.CRC_EXTRA >= 0).sum() == len(mavlink.mavlink_map)
+
+
+def test_payloads_agree_with_pymavlink_field_by_field() -> None:
+    """payloads() reads any message as pymavlink does: every field of random
+    SET_POSITION_TARGET_LOCAL_NED, SET_ATTITUDE_TARGET (an array field) and STATUSTEXT (a
+    string), MAVLink 1 and 2 (trimmed trailing zeros), signed frames included; message() of a
+    row is pymavlink's message again."""
+    rng = random.Random(5)
+    parser = mavlink.MAVLink(None)
+    signer = PeerCodec(9, 1, signing_key=bytes(range(32)))
+    trimmed = 0
+
+    def f() -> float:
+        return (
+            0.0
+            if rng.random() < 0.4
+            else struct.unpack("<f", struct.pack("<f", rng.uniform(-1e3, 1e3)))[0]
+        )
+
+    for _ in range(300):
+        kind = rng.randrange(3)
+        if kind == 0:
+            mask, frame = rng.randrange(2**16), rng.choice([1, 8, 7])
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                rng.randrange(2**32), rng.randrange(256), 1, frame, mask, *(f() for _ in range(11))
+            )
+        elif kind == 1:
+            msg = mavlink.MAVLink_set_attitude_target_message(
+                rng.randrange(2**32),
+                3,
+                1,
+                rng.randrange(256),
+                [f() for _ in range(4)],
+                f(),
+                f(),
+                f(),
+                f(),
+            )
+        else:
+            msg = mavlink.MAVLink_statustext_message(6, b"payload %d" % rng.randrange(1000))
+        signed = rng.random() < 0.2
+        if signed:
+            data = signer.encode(msg)
+        else:
+            mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            data = bytes(msg.pack(mav, force_mavlink1=rng.random() < 0.3))
+        frames = fastcodec.split(data)
+        assert frames.status.tolist() == [fastcodec.OK] and frames.signed.tolist() == [signed]
+        msgid = msg.get_msgId()
+        rows = fastcodec.payloads(data, frames, np.array([0]), msgid)
+        want = parser.decode(bytearray(data)) if not signed else msg
+        for name in msg.get_fieldnames():
+            got = rows[0][name]
+            expected = getattr(want, name)
+            if isinstance(expected, list):
+                assert [float(x) for x in got] == [float(x) for x in expected], name
+            elif isinstance(expected, (bytes, str)):
+                text = expected.encode() if isinstance(expected, str) else expected
+                assert bytes(got).rstrip(b"\0") == text.rstrip(b"\0"), name
+            else:
+                assert float(got) == float(expected), name
+        again = fastcodec.message(msgid, rows[0])
+        assert again.get_type() == msg.get_type()
+        if kind == 0:  # numbers only: the same message, field for field
+            assert again.to_dict() == want.to_dict()
+        full = rows.dtype.itemsize
+        trimmed += int(frames.length[0]) - (12 if data[0] == 0xFD else 8) - 13 * signed < full
+    assert trimmed > 50  # MAVLink 2's trimmed payloads were exercised
+
+
+def test_payload_dtype_is_every_message_s_wire_layout() -> None:
+    for msgid, cls in mavlink.mavlink_map.items():
+        dtype = fastcodec.payload_dtype(msgid)
+        assert dtype.itemsize == cls.unpacker.size
+        assert dtype.names == tuple(cls.ordered_fieldnames)

@@ -154,18 +154,21 @@ async def test_a_paced_socket_is_read_only_when_told_then_on_arrival_again() -> 
 @pytest.mark.asyncio
 @pytest.mark.timeout(20)
 async def test_the_station_reads_on_arrival_when_a_period_fills_half_its_buffer() -> None:
-    """A paced link whose period's datagrams fill half of what its kernel buffer holds (a small
+    """A paced link whose traffic a period fills half of what its kernel buffer holds (a small
     SO_RCVBUF here, Linux's default rmem_max in the field) would lose datagrams before the next
-    tick: the station goes back to reading on arrival, and says so."""
+    tick: the station goes back to reading on arrival, and says so; under a quarter, it reads
+    once a tick again. A backlog (what queued while the station started, or while a tick was
+    held up) is a rate over the time it took to queue, not one period's traffic."""
     port = free_udp_ports(1)
     console = Console(file=io.StringIO(), width=200)
     mission = load_mission(MISSIONS / "tetrahedron.toml")
     station = Station(mission, Options(urls=[f"udpin://127.0.0.1:{port}"], live=False), console)
     link = await Link(parse_url(f"udpin://127.0.0.1:{port}"), station._on_message).open()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    period = 1.0 / station.rate_hz
     try:
-        assert link.pace(True)
-        station._paced = [link]
+        t = 100.0
+        station._pace([link], t)
         carrier = link.carrier
         assert isinstance(carrier, carriers._Datagrams) and carrier.socket is not None
         sock = carrier.socket.sock
@@ -173,18 +176,26 @@ async def test_the_station_reads_on_arrival_when_a_period_fills_half_its_buffer(
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8192)  # Linux doubles it: 16 KiB
         capacity = carrier.socket.buffer_datagrams
         tx.bind(("127.0.0.1", 0))
-        for _ in range(capacity // 4):  # a quarter: paced it stays
-            tx.sendto(b"\x00", ("127.0.0.1", port))
-        await barrier(tx)
-        station._read_paced(on_time=True)
-        assert station._paced == [link] and carrier.socket.paced
-        for _ in range(capacity // 2 + 1):
-            tx.sendto(b"\x00", ("127.0.0.1", port))
-        await barrier(tx)
-        station._read_paced(on_time=True)
-        assert station._paced == [] and not carrier.socket.paced
-        assert "reading them on arrival" in console.file.getvalue()  # type: ignore[attr-defined]
-        assert link.malformed == capacity // 4 + capacity // 2 + 1  # every one read and counted
+        sent = 0
+        for count, elapsed, paced in [
+            (capacity // 4, period, True),  # a quarter a period: paced it stays
+            (capacity // 2 + 1, 10 * period, True),  # over half, queued over ten periods
+            (capacity // 2 + 1, period, False),  # over half in one period
+            (capacity // 3, period, False),  # on arrival it stays above a quarter
+            (capacity // 8, period, True),  # under a quarter: once a tick again
+        ]:
+            for _ in range(count):
+                tx.sendto(b"\x00", ("127.0.0.1", port))
+            sent += count
+            await barrier(tx)
+            if not carrier.socket.paced:  # read on arrival: wait until every one is in
+                await until(lambda: carrier.socket.datagrams == sent)  # noqa: B023
+            t += elapsed
+            station._read_paced(t)
+            assert station._pacing[0].paced is paced and carrier.socket.paced is paced
+        text = console.file.getvalue()  # type: ignore[attr-defined]
+        assert "reading them on arrival" in text and "reading them once a tick again" in text
+        assert link.malformed == carrier.socket.datagrams == sent  # every one read and counted
     finally:
         tx.close()
         link.close()

@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common as mav
 from gcs.mavlink import px4
 from gcs.mavlink.codec import PeerCodec
 from gcs.mavlink.px4 import AckResult, LandedState, Px4Mode
-from sim.emulator.fleet import EmulatedFleet, FleetOptions
+from sim.emulator.fleet import EmulatedFleet, FleetOptions, stream_phase
+from sim.emulator.streams import Schedule
 from sim.model.disturbances import ErrorModel
 
 NAN3 = np.full(3, np.nan)
@@ -267,3 +268,28 @@ def test_a_stream_turned_on_while_every_stream_is_off_starts_at_once() -> None:
     assert (ack.get_type(), ack.result) == ("COMMAND_ACK", AckResult.ACCEPTED)
     sent = [(i, m.get_type()) for _ in range(95) for i, p in f.tick()[0] for m in gcs.decode(p)[0]]
     assert sent == [(0, "LOCAL_POSITION_NED")] * 10  # at 10 Hz from the tick after, 0.95 s
+
+
+def test_streams_start_spread_over_the_fleet_and_keep_their_phase() -> None:
+    """Each vehicle starts its streams at its own phase (PX4 instances boot one after another),
+    spread over a second: 254 vehicles' 1 Hz messages never fall in one 20 ms period of a
+    ground station together. A new interval for a running stream keeps its last slot (PX4's
+    set_interval); a stream turned on goes at once."""
+    phases = np.array([stream_phase(i, 1.0) for i in range(254)])
+    assert phases.min() >= 0.0 and phases.max() < 1.0
+    assert np.bincount((phases // 0.02).astype(int)).max() <= 2 * 254 // 50
+    heartbeat, status = mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS
+    attitude = mav.MAVLINK_MSG_ID_ATTITUDE
+    schedule = Schedule(
+        {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0}, {heartbeat, status, attitude}, phase_s=0.37
+    )
+    due: list[tuple[float, int]] = []
+    for k in range(300):
+        t = round(k * 0.01, 9)
+        if k == 150:
+            schedule.set(t, status, 0.5)  # from 1 Hz to 2 Hz at 1.5 s: last slot 1.37 s
+            schedule.set(t, attitude, 0.25)  # off until now: at once
+        due += [(t, msgid) for msgid in schedule.take_due(t)]
+    assert [t for t, m in due if m == heartbeat] == [0.37, 1.37, 2.37]
+    assert [t for t, m in due if m == status] == [0.37, 1.37, 1.87, 2.37, 2.87]
+    assert [t for t, m in due if m == attitude] == [1.5, 1.75, 2.0, 2.25, 2.5, 2.75]

@@ -18,9 +18,12 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 
+from gcs.mavlink import px4
 from gcs.mavlink.codec import PeerCodec
+from gcs.mavlink.px4 import Px4Mode
 from sim.emulator.autopilot import Autopilot, Kinematics
-from sim.emulator.links import Links, _Endpoint
+from sim.emulator.fleet import EmulatedFleet, FleetOptions
+from sim.emulator.links import FAST_BURST, Links, _Endpoint
 from sim.emulator.mavface import MavFace
 from sim.emulator.params import Params
 from sim.emulator.telemetry import Telemetry
@@ -196,3 +199,96 @@ def test_a_crash_is_streamed_with_its_readings_saturated() -> None:
             for packet in link:
                 kinds |= {m.get_type() for m in receiver.decode(packet)[0]}
     assert "GLOBAL_POSITION_INT" in kinds
+
+
+# ------------------------------------------------------------------ a burst read by numpy
+def _burst_fleet(fast: bool) -> tuple[EmulatedFleet, Links, _Endpoint, list[tuple[int, bytes]]]:
+    """Six vehicles behind one shared socket, in OFFBOARD, each with its own heading, vehicle 3
+    under an uplink latency; ``fast``: setpoints read as rows (Links.deliver_setpoints)."""
+    n = 6
+    positions = np.zeros((n, 3))
+    positions[:, 0] = 5.0 * np.arange(n)
+    fleet = EmulatedFleet(positions, list(range(1, n + 1)), FleetOptions().idealised(), time.time())
+    for i, ap in enumerate(fleet.autopilots):
+        fleet.faces[i].stop_streams()
+        ap.mode = Px4Mode.OFFBOARD
+        ap.update(0.0, Kinematics(np.zeros(3), np.zeros(3), 0.4 * i, True))
+    fleet.faults.apply({"sysid": 3, "latency_up": 0.015})
+    replies: list[tuple[int, bytes]] = []
+
+    def rows(vehicles: list[int], found: np.ndarray) -> None:
+        fast_rows.append(len(vehicles))
+        replies.extend(fleet.receive_position_targets(vehicles, found))
+
+    fast_rows: list[int] = []
+    links = Links(
+        fleet.sysids,
+        lambda i, msg: replies.extend(fleet.receive(i, msg)),
+        None,
+        rows if fast else None,
+    )
+    links.fast_rows = fast_rows  # type: ignore[attr-defined]
+    return fleet, links, _Endpoint(links, list(range(n)), ADDR), replies
+
+
+def _setpoint(target: int, acc: tuple[float, float, float], frame: int = 1, mask: int = 0xC3F):
+    return mav.MAVLink_set_position_target_local_ned_message(
+        1000, target, 1, frame, mask, 0.0, 0.0, 0.0, *acc, *acc, 0.25, 0.0
+    )
+
+
+def test_a_burst_of_setpoints_read_as_rows_acts_as_each_one_decoded() -> None:
+    """The emulator's shared socket reads a burst's clean SET_POSITION_TARGET_LOCAL_NED with
+    numpy (links._Endpoint.received_batch, fleet.receive_position_targets): every vehicle ends
+    with the same setpoint, replies, counters and reply address as when each datagram is decoded
+    by pymavlink, whatever else the burst holds, in order (a mode change between two setpoints,
+    a refused setpoint, a broadcast, a stranger, a body-frame setpoint, garbage, a datagram of
+    two frames, a signed frame, a vehicle under faults)."""
+    velocity_only = px4.TYPEMASK_VELOCITY_ONLY
+    signed = PeerCodec(255, 190, signing_key=bytes(range(32))).encode(_setpoint(4, (9.0, 9.0, 9.0)))
+    posctl = mav.MAVLink_command_long_message(5, 1, 176, 0, 1, 3, 0, 0, 0, 0, 0)  # POSCTL
+    burst = [
+        (_packet(_setpoint(1, (0.1, 0.2, -0.3))), ADDR),
+        (_packet(_setpoint(2, (1.0, 0.0, 0.0))), ADDR),
+        (_packet(_setpoint(5, (0.5, 0.5, 0.5))), ADDR),
+        (_packet(posctl), ADDR),
+        (_packet(_setpoint(5, (7.0, 7.0, 7.0))), ADDR),  # not in OFFBOARD any more: not flown
+        (_packet(_setpoint(2, (2.0, 0.0, 0.0), mask=0xC3F | px4.TYPEMASK_FORCE_SET)), ADDR),
+        (_packet(_setpoint(0, (3.0, 3.0, 3.0))), ADDR),  # every vehicle on the port
+        (_packet(_setpoint(77, (4.0, 4.0, 4.0))), ADDR),  # nobody here
+        (
+            _packet(
+                _setpoint(6, (0.0, 0.0, 0.0), frame=px4.MAV_FRAME_BODY_NED, mask=velocity_only)
+            ),
+            ADDR,
+        ),
+        (b"\xfd\x09 not MAVLink", ADDR),
+        (_packet(_setpoint(4, (5.0, 5.0, 5.0))) + _packet(_heartbeat()), ADDR),
+        (signed, ADDR),
+        (_packet(_setpoint(3, (6.0, 6.0, 6.0))), ADDR),  # held by the fault
+        (_packet(_setpoint(1, (0.7, 0.8, -0.9))), ADDR),
+        (_packet(_setpoint(6, (1.0, 2.0, 3.0))), ("127.0.0.1", 14999)),  # a new reply address
+    ]
+    assert len(burst) >= FAST_BURST
+    ran = []
+    for fast in (False, True):
+        fleet, links, endpoint, replies = _burst_fleet(fast)
+        if fast:
+            endpoint.received_batch(burst)
+        else:
+            for data, addr in burst:
+                endpoint.received(data, addr)
+        outcome = [dict(links.stats), endpoint.remote, list(replies)]
+        for _ in range(3):  # the held setpoint comes in
+            replies.extend(fleet.tick()[0])
+        for ap in fleet.autopilots:
+            sp = ap._setpoint  # None once out of OFFBOARD (vehicle 5)
+            values = [] if sp is None else [sp.kind, sp.yaw, sp.yaw_rate, sp.thrust]
+            if sp is not None:
+                values += np.concatenate([sp.pos, sp.vel, sp.acc, sp.q]).round(12).tolist()
+            outcome.append((ap.mode, ap._last_setpoint_t, *values))
+        outcome.append(list(replies))
+        ran.append((outcome, links.fast_rows))  # type: ignore[attr-defined]
+    (slow, _), (fast, fast_rows) = ran
+    assert sum(fast_rows) >= 6  # most setpoints went the numpy way
+    assert repr(fast) == repr(slow)  # repr: NaN compares equal to NaN
