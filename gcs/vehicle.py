@@ -63,6 +63,8 @@ TRIMMED_STREAMS = tuple(
 SLOW_STREAMS_HZ = {"GLOBAL_POSITION_INT": 1.0}
 # The minimal stream set (a slow link: gcs.budget): the state, health at 1 Hz, nothing else.
 MINIMAL_HEALTH_HZ = {"SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0}
+# As a plain int: an int & IntFlag builds a flag object, read for every vehicle every tick.
+SAFETY_ARMED = int(px4.BaseMode.SAFETY_ARMED)
 Streams = Literal["px4", "minimal"]
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 
@@ -181,7 +183,7 @@ class Vehicle:
     # ------------------------------------------------------------------ derived state
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & px4.BaseMode.SAFETY_ARMED)
+        return bool(self.base_mode & SAFETY_ARMED)
 
     @property
     def mode(self) -> str:
