@@ -12,14 +12,16 @@
   on the new offset between vehicle and wall time (the emulator restarted, ahead). Times behind
   the clock (a vehicle that rebooted) are never followed backwards.
 
-Both offer ``now()``, ``observe(msg)``, ``observe_ms(time_boot_ms)`` and ``await
-wait_until(t)``; the schedule in :mod:`gcs.station` uses nothing else.
+Both offer ``now()``, ``observe(msg)``, ``observe_ms(time_boot_ms)``, ``vehicle_s`` (the newest
+vehicle time seen, for the report) and ``await wait_until(t)``; the schedule in
+:mod:`gcs.station` uses nothing else.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -31,16 +33,26 @@ class WallClock:
     def __init__(self, scale: float = 1.0) -> None:
         self.scale = scale
         self.t0 = time.monotonic()
-        self.rejected = 0  # it reads no vehicle time, so it rejects none
+        self.rejected = 0  # it follows no vehicle time, so it rejects none
+        self._newest_ms = -math.inf
 
     def now(self) -> float:
         return (time.monotonic() - self.t0) * self.scale
 
+    @property
+    def vehicle_s(self) -> float:
+        """The newest time_boot_ms a vehicle sent, in seconds (NaN before any): wall time does
+        not follow it, the report compares the two (an emulator or SITL behind real time)."""
+        return self._newest_ms / 1000.0 if self._newest_ms > -math.inf else math.nan
+
     def observe(self, msg: mavlink.MAVLink_message) -> None:
-        """Wall time ignores the vehicles."""
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if t_ms is not None:
+            self.observe_ms(t_ms)
 
     def observe_ms(self, t_ms: float) -> None:
-        """Wall time ignores the vehicles."""
+        if t_ms > self._newest_ms:
+            self._newest_ms = t_ms
 
     async def wait_until(self, t: float) -> float:
         """Sleep until GCS time ``t``; returns how late we woke, in wall milliseconds."""
@@ -72,6 +84,11 @@ class VehicleClock:
     def now(self) -> float:
         silent = (time.monotonic() - self.w_vehicle) * self.scale
         return self.t_vehicle + max(0.0, silent - self.stall_s)
+
+    @property
+    def vehicle_s(self) -> float:
+        """The vehicle time this clock follows (NaN before the first sample)."""
+        return self.t_vehicle if self._started else math.nan
 
     def observe(self, msg: mavlink.MAVLink_message) -> None:
         t_ms = getattr(msg, "time_boot_ms", None)

@@ -12,6 +12,7 @@ import csv
 import json
 import math
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,6 +22,16 @@ from rich.table import Table
 from gcs.core.metrics import AFTER_S, FINAL_WINDOW_S
 from gcs.fleet import Fleet
 from gcs.sequence import Phase, Tick
+
+
+@dataclass
+class _PhaseLog:
+    """One phase's ticks: how late each started, (GCS time, vehicle time) at its first and
+    last."""
+
+    jitter_ms: list[float]
+    first: tuple[float, float]
+    last: tuple[float, float]
 
 
 class Recorder:
@@ -40,6 +51,7 @@ class Recorder:
         self.error = np.full(n, math.nan)
         self.ticks_sent = np.zeros(n, dtype=int)
         self.jitter_ms: list[float] = []
+        self._phases: dict[str, _PhaseLog] = {}
         self._csv_file: IO[str] | None = None
         self._csv: Any = None
         self._last_flush = -math.inf
@@ -60,8 +72,14 @@ class Recorder:
         self._row_format = ",".join(["%.4f"] * 10 + ["%d", "%d"]) if n else ""
         self._row_format = ",".join([self._row_format] * n)
 
-    def record(self, tick: Tick, jitter_ms: float) -> None:
-        """One control tick: metrics during the formation phase, and a CSV row."""
+    def record(self, tick: Tick, jitter_ms: float, vehicle_s: float = math.nan) -> None:
+        """One control tick: metrics during the formation phase, and a CSV row; ``vehicle_s``,
+        the newest vehicle time (gcs.clock), gives each phase the vehicles' clock rate."""
+        if self.jitter_ms:  # the first tick has no deadline before it
+            times = (tick.now, vehicle_s)
+            log = self._phases.setdefault(tick.phase.value, _PhaseLog([], times, times))
+            log.jitter_ms.append(jitter_ms)
+            log.last = times
         self.jitter_ms.append(jitter_ms)
         self.ticks_sent += tick.sent
         n = self.fleet.n
@@ -125,18 +143,25 @@ class Recorder:
                     "stale_events": vehicle.stale_events if vehicle is not None else 0,
                 }
             )
-        # The first tick has no deadline before it; the rest measure the schedule.
-        jit = np.abs(np.array(self.jitter_ms[1:] or [0.0]))
+        phases = {}
+        for name, log in self._phases.items():
+            (t0, v0), (t1, v1) = log.first, log.last
+            rate = (v1 - v0) / (t1 - t0) if t1 > t0 and math.isfinite(v1 - v0) else math.nan
+            phases[name] = {
+                "ticks": len(log.jitter_ms),
+                "tick_jitter_ms": _spread(log.jitter_ms),
+                "vehicle_time_rate": _num(rate),
+            }
         return {
             "mission": self.mission,
             "command": self.command,
             "rate_hz": self.rate_hz,
             "vehicles": vehicles,
-            "tick_jitter_ms": {
-                "p50": float(np.percentile(jit, 50)),
-                "p99": float(np.percentile(jit, 99)),
-                "max": float(jit.max()),
-            },
+            # The first tick has no deadline before it; the rest measure the schedule.
+            "tick_jitter_ms": _spread(self.jitter_ms[1:]),
+            # Per phase; vehicle_time_rate: the vehicles' clock against the station's (1.0 on
+            # real vehicles; under 1, an emulator or SITL that fell behind real time).
+            "phases": phases,
         }
 
     def write(self, path: Path, extra: dict[str, Any]) -> dict[str, Any]:
@@ -150,6 +175,16 @@ class Recorder:
             self._csv_file.close()
             self._csv_file = None
             self._csv = None
+
+
+def _spread(jitter_ms: list[float]) -> dict[str, float]:
+    """p50, p99 and max of how late ticks started (0 for none)."""
+    jit = np.abs(np.array(jitter_ms or [0.0]))
+    return {
+        "p50": float(np.percentile(jit, 50)),
+        "p99": float(np.percentile(jit, 99)),
+        "max": float(jit.max()),
+    }
 
 
 def status_table(fleet: Fleet, recorder: Recorder, phase: str, now: float) -> Table:

@@ -462,7 +462,7 @@ class Station:
                     self._heartbeat()
                 tick = self.sequence.tick(now)
                 self._flush()
-                self.recorder.record(tick, jitter_ms)
+                self.recorder.record(tick, jitter_ms, self.clock.vehicle_s)
                 if show and time.monotonic() - last_status >= STATUS_PERIOD_S:
                     last_status = time.monotonic()
                     live.update(

@@ -15,6 +15,7 @@ from rich.console import Console
 from gcs import __version__
 from gcs.fleet import Fleet
 from gcs.report import Recorder, report_table, status_table
+from gcs.sequence import Phase, Tick
 
 ROOT = Path(__file__).resolve().parents[2]
 TETRA = str(ROOT / "missions" / "tetrahedron.toml")
@@ -100,3 +101,27 @@ def test_demo_whose_emulator_does_not_come_up_says_so_and_where_to_look(tmp_path
         out.stderr
     )
     assert "--speed" in (tmp_path / "sim.log").read_text()
+
+
+def test_the_report_splits_jitter_and_the_vehicles_clock_rate_by_phase() -> None:
+    """report.json's ``phases``: each step's ticks, how late they started, and how fast the
+    vehicles' clock ran against the station's (an emulator behind real time shows under 1)."""
+    fleet = Fleet(2, [1, 2], np.zeros((2, 3)))
+    recorder = Recorder(None, "tetrahedron", "acceleration", 50.0, fleet)
+    zero = np.zeros((3, 2))
+    flags = np.zeros(2, dtype=bool)
+    for k in range(300):
+        now = k * 0.02
+        phase = Phase.CONNECT if k < 100 else Phase.FORMATION
+        vehicle_s = now if k < 100 else 2.0 + 0.5 * (now - 2.0)  # half speed from t = 2 s
+        tick = Tick(now, phase, None, zero, zero, None, None, flags, flags.astype(int))
+        recorder.record(tick, 9.0 if k in (150, 151) else 1.0, vehicle_s)
+    phases = recorder.summary()["phases"]
+    assert list(phases) == ["connect", "formation"]
+    assert phases["connect"]["ticks"] == 99  # the first tick has no deadline
+    assert phases["formation"]["ticks"] == 200
+    assert phases["connect"]["vehicle_time_rate"] == pytest.approx(1.0)
+    assert phases["formation"]["vehicle_time_rate"] == pytest.approx(0.5)
+    assert phases["connect"]["tick_jitter_ms"]["max"] == 1.0
+    assert phases["formation"]["tick_jitter_ms"]["max"] == 9.0
+    assert json.loads(json.dumps(phases)) == phases
