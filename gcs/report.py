@@ -26,8 +26,8 @@ from gcs.sequence import Phase, Tick
 
 @dataclass
 class _PhaseLog:
-    """One phase's ticks: how late each started, (GCS time, vehicle time) at its first and
-    last."""
+    """One phase's ticks: how late each started, (GCS time, vehicle time) at its first tick
+    with a vehicle time and at its last."""
 
     jitter_ms: list[float]
     first: tuple[float, float]
@@ -80,6 +80,8 @@ class Recorder:
             log = self._phases.setdefault(tick.phase.value, _PhaseLog([], times, times))
             log.jitter_ms.append(jitter_ms)
             log.last = times
+            if math.isnan(log.first[1]):  # no vehicle time yet (no state came in)
+                log.first = times
         self.jitter_ms.append(jitter_ms)
         self.ticks_sent += tick.sent
         n = self.fleet.n

@@ -31,7 +31,6 @@ of Eq. 4 that earlier versions flew, for teaching and debugging.
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -60,7 +59,6 @@ from sim.model.inner import InnerLoop, ideal_loop, px4_loop
 from sim.model.plant import advance
 from sim.model.reference import new_reference
 
-GOLDEN_FRACTION = (math.sqrt(5.0) - 1.0) / 2.0
 TRUTH_RATE_HZ = 25.0  # SIH's HIL_STATE_QUATERNION on its display link
 SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 Datagrams = list[tuple[int, bytes]]  # (vehicle index, one packet) to send on one link
@@ -81,9 +79,9 @@ class FleetOptions:
     command_delay_s: float = 0.0  # from the attitude / thrust setpoint to the rotors (s)
     # PX4 SITL's second MAVLink instance per vehicle, with these stream rates (sim serve: on)
     gcs_link: dict[str, float] | None = None
-    # The vehicles start their streams spread over this long (s), as PX4 instances booted one
-    # after another do; 0: all in the same tick (a 1 Hz message of every vehicle at once).
-    stream_spread_s: float = 1.0
+    # Each vehicle starts its streams this long after the one before (s, modulo 1 s), as PX4
+    # SITL instances launched one after another do; 0: all in the same tick.
+    stream_stagger_s: float = 0.01
 
     def idealised(self) -> FleetOptions:
         """The same options on the ideal vehicle: Eq. 4 without drag, damping or thrust lag,
@@ -99,10 +97,12 @@ class FleetOptions:
         )
 
 
-def stream_phase(i: int, spread_s: float) -> float:
-    """When vehicle ``i`` starts its streams (s): the golden-ratio sequence over ``spread_s``, so
-    any number of vehicles is spread evenly, and each keeps its phase as the fleet grows."""
-    return (i * GOLDEN_FRACTION) % 1.0 * spread_s
+def stream_phase(i: int, stagger_s: float) -> float:
+    """When vehicle ``i`` starts its streams (s after boot): ``stagger_s`` after vehicle i - 1,
+    modulo a second (the period of the slowest common streams). ../shared/px4's four_vehicles
+    capture: four SITL instances launched together, their 1 Hz HEARTBEATs 0.773, 0.782, 0.786
+    and 0.810 s into each second, SYS_STATUS within 66 ms: one instance every 10-20 ms."""
+    return (i * stagger_s) % 1.0
 
 
 class EmulatedFleet:
@@ -157,7 +157,7 @@ class EmulatedFleet:
                 (float(lat[i]), float(lon[i]), float(alt[i])),
                 unix_boot_s,
                 gcs,
-                stream_phase(i, options.stream_spread_s),
+                stream_phase(i, options.stream_stagger_s),
             )
             for i, (s, ap, p) in enumerate(zip(sysids, self.autopilots, self.params, strict=True))
         ]

@@ -7,8 +7,8 @@ Messages are due on the 10 ms ticks of the fleet with their phase kept, so any r
 is exact on average.
 
 Phase, as PX4's MavlinkStream keeps it: a stream's first message goes ``phase_s`` after boot
-(PX4 instances do not start their streams in the same instant: the fleet spreads them, see
-``FleetOptions.stream_spread_s``); a new interval for a running stream keeps its last slot (PX4's
+(PX4 instances do not start their streams in the same instant: the fleet staggers them, see
+``FleetOptions.stream_stagger_s``); a new interval for a running stream keeps its last slot (PX4's
 ``set_interval`` changes the interval, not ``_last_sent``), so the next message is one new
 interval after the last one, or at once if that is past; a stream turned on goes at once.
 """

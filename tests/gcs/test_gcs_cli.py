@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -114,6 +115,8 @@ def test_the_report_splits_jitter_and_the_vehicles_clock_rate_by_phase() -> None
         now = k * 0.02
         phase = Phase.CONNECT if k < 100 else Phase.FORMATION
         vehicle_s = now if k < 100 else 2.0 + 0.5 * (now - 2.0)  # half speed from t = 2 s
+        if k < 10:
+            vehicle_s = math.nan  # no state yet
         tick = Tick(now, phase, None, zero, zero, None, None, flags, flags.astype(int))
         recorder.record(tick, 9.0 if k in (150, 151) else 1.0, vehicle_s)
     phases = recorder.summary()["phases"]

@@ -271,13 +271,16 @@ def test_a_stream_turned_on_while_every_stream_is_off_starts_at_once() -> None:
 
 
 def test_streams_start_spread_over_the_fleet_and_keep_their_phase() -> None:
-    """Each vehicle starts its streams at its own phase (PX4 instances boot one after another),
-    spread over a second: 254 vehicles' 1 Hz messages never fall in one 20 ms period of a
-    ground station together. A new interval for a running stream keeps its last slot (PX4's
-    set_interval); a stream turned on goes at once."""
-    phases = np.array([stream_phase(i, 1.0) for i in range(254)])
+    """Each vehicle starts its streams 10 ms after the one before (PX4 SITL instances launched
+    one after another), modulo a second: four vehicles within 30 ms, as in the four-instance
+    SITL capture, and 254 vehicles' 1 Hz messages never all in one 20 ms period of a ground
+    station. A new interval for a running stream keeps its last slot (PX4's set_interval); a
+    stream turned on goes at once."""
+    assert [stream_phase(i, 0.01) for i in range(4)] == pytest.approx([0.0, 0.01, 0.02, 0.03])
+    phases = np.array([stream_phase(i, 0.01) for i in range(254)])
     assert phases.min() >= 0.0 and phases.max() < 1.0
-    assert np.bincount((phases // 0.02).astype(int)).max() <= 2 * 254 // 50
+    ticks = np.round(phases / 0.01).astype(int)  # the fleet's 10 ms ticks
+    assert np.bincount(ticks // 2).max() <= 6  # of 254, in a 20 ms period
     heartbeat, status = mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_SYS_STATUS
     attitude = mav.MAVLINK_MSG_ID_ATTITUDE
     schedule = Schedule(
