@@ -27,7 +27,19 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 
-class WallClock:
+class _Clock:
+    """What both clocks take from a message: its time_boot_ms, if it has one."""
+
+    def observe(self, msg: mavlink.MAVLink_message) -> None:
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if t_ms is not None:
+            self.observe_ms(t_ms)
+
+    def observe_ms(self, t_ms: float) -> None:
+        raise NotImplementedError
+
+
+class WallClock(_Clock):
     """Monotonic seconds since start, times ``scale``."""
 
     def __init__(self, scale: float = 1.0) -> None:
@@ -44,11 +56,6 @@ class WallClock:
         """The newest time_boot_ms a vehicle sent, in seconds (NaN before any): wall time does
         not follow it, the report compares the two (an emulator or SITL behind real time)."""
         return self._newest_ms / 1000.0 if self._newest_ms > -math.inf else math.nan
-
-    def observe(self, msg: mavlink.MAVLink_message) -> None:
-        t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
-            self.observe_ms(t_ms)
 
     def observe_ms(self, t_ms: float) -> None:
         if t_ms > self._newest_ms:
@@ -68,7 +75,7 @@ MAX_AHEAD_S = 0.5
 CONFIRM_SAMPLES = 25
 
 
-class VehicleClock:
+class VehicleClock(_Clock):
     """The vehicles' ``time_boot_ms`` (seconds), extrapolated at ``scale`` when all are silent."""
 
     def __init__(self, scale: float = 1.0, stall_s: float = 0.2) -> None:
@@ -89,11 +96,6 @@ class VehicleClock:
     def vehicle_s(self) -> float:
         """The vehicle time this clock follows (NaN before the first sample)."""
         return self.t_vehicle if self._started else math.nan
-
-    def observe(self, msg: mavlink.MAVLink_message) -> None:
-        t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is not None:
-            self.observe_ms(t_ms)
 
     def observe_ms(self, t_ms: float) -> None:
         """A vehicle's time_boot_ms (a decoded state's, gcs.mavlink.fastcodec)."""

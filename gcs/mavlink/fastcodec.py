@@ -57,6 +57,7 @@ unchecked, as pymavlink does.
 
 from __future__ import annotations
 
+import functools
 import re
 import sys
 from collections.abc import Sequence
@@ -389,6 +390,7 @@ _STRUCT_TO_NUMPY = {
 }  # fmt: skip
 
 
+@functools.cache
 def payload_dtype(msgid: int) -> np.dtype:
     """The wire payload of message ``msgid`` as a packed little-endian numpy dtype: pymavlink's
     struct format, its field names (``ordered_fieldnames``), arrays as sub-arrays."""

@@ -60,7 +60,6 @@ from sim.model.plant import advance
 from sim.model.reference import new_reference
 
 TRUTH_RATE_HZ = 25.0  # SIH's HIL_STATE_QUATERNION on its display link
-SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 Datagrams = list[tuple[int, bytes]]  # (vehicle index, one packet) to send on one link
 
 
@@ -244,7 +243,9 @@ class EmulatedFleet:
         out: Datagrams = []
         for k, i in enumerate(vehicles):
             if sp.text[k] is not None or self.sysids[i] in faulty:
-                out += self.receive(i, fastcodec.message(SETPOINT, rows[k]))
+                out += self.receive(
+                    i, fastcodec.message(mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, rows[k])
+                )
             else:
                 aps[i].take_trajectory(self.t, sp.pos[k], sp.vel[k], sp.acc[k], yaw[k], yaw_rate[k])
         return out

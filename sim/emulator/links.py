@@ -44,7 +44,6 @@ Address = tuple[str, int]
 Deliver = Callable[[int, Any], None]  # (vehicle index, decoded message)
 # (vehicle indices, their SET_POSITION_TARGET_LOCAL_NED as fastcodec.payloads rows, in order)
 DeliverSetpoints = Callable[[list[int], np.ndarray], None]
-SETPOINT = mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 # Datagrams a burst from which numpy reads the setpoints: measured, one datagram costs 12 us in
 # pymavlink and 54 us in numpy, 254 cost 3 ms and 0.19 ms.
 FAST_BURST = 8
@@ -139,12 +138,12 @@ class _Endpoint:
             for data, addr in batch:
                 self.received(data, addr)
             return
-        frames = found.frames
+        frames, setpoint = found.frames, mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
         per_datagram = np.bincount(found.datagram, minlength=len(batch))
         first = np.searchsorted(found.datagram, np.arange(len(batch)))
         first = np.minimum(first, len(frames.msgid) - 1)
-        fast = np.flatnonzero(found.clean & (per_datagram == 1) & (frames.msgid[first] == SETPOINT))
-        rows = fastcodec.payloads(joined, frames, first[fast], SETPOINT)
+        fast = np.flatnonzero(found.clean & (per_datagram == 1) & (frames.msgid[first] == setpoint))
+        rows = fastcodec.payloads(joined, frames, first[fast], setpoint)
         targets = rows["target_system"].tolist()
         if len(self.indices) == 1:  # one vehicle: PX4 takes its own id and 0 (MavFace.handle)
             mine = {0: self.indices[0], self.link.sysids[self.indices[0]]: self.indices[0]}

@@ -202,7 +202,9 @@ def test_a_crash_is_streamed_with_its_readings_saturated() -> None:
 
 
 # ------------------------------------------------------------------ a burst read by numpy
-def _burst_fleet(fast: bool) -> tuple[EmulatedFleet, Links, _Endpoint, list[tuple[int, bytes]]]:
+def _burst_fleet(
+    fast: bool,
+) -> tuple[EmulatedFleet, Links, _Endpoint, list[tuple[int, bytes]], list[int]]:
     """Six vehicles behind one shared socket, in OFFBOARD, each with its own heading, vehicle 3
     under an uplink latency; ``fast``: setpoints read as rows (Links.deliver_setpoints)."""
     n = 6
@@ -227,8 +229,7 @@ def _burst_fleet(fast: bool) -> tuple[EmulatedFleet, Links, _Endpoint, list[tupl
         None,
         rows if fast else None,
     )
-    links.fast_rows = fast_rows  # type: ignore[attr-defined]
-    return fleet, links, _Endpoint(links, list(range(n)), ADDR), replies
+    return fleet, links, _Endpoint(links, list(range(n)), ADDR), replies, fast_rows
 
 
 def _setpoint(target: int, acc: tuple[float, float, float], frame: int = 1, mask: int = 0xC3F):
@@ -272,7 +273,7 @@ def test_a_burst_of_setpoints_read_as_rows_acts_as_each_one_decoded() -> None:
     assert len(burst) >= FAST_BURST
     ran = []
     for fast in (False, True):
-        fleet, links, endpoint, replies = _burst_fleet(fast)
+        fleet, links, endpoint, replies, fast_rows = _burst_fleet(fast)
         if fast:
             endpoint.received_batch(burst)
         else:
@@ -288,7 +289,7 @@ def test_a_burst_of_setpoints_read_as_rows_acts_as_each_one_decoded() -> None:
                 values += np.concatenate([sp.pos, sp.vel, sp.acc, sp.q]).round(12).tolist()
             outcome.append((ap.mode, ap._last_setpoint_t, *values))
         outcome.append(list(replies))
-        ran.append((outcome, links.fast_rows))  # type: ignore[attr-defined]
+        ran.append((outcome, fast_rows))
     (slow, _), (fast, fast_rows) = ran
     assert sum(fast_rows) >= 6  # most setpoints went the numpy way
     assert repr(fast) == repr(slow)  # repr: NaN compares equal to NaN
