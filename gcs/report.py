@@ -26,12 +26,14 @@ from gcs.sequence import Phase, Tick
 
 @dataclass
 class _PhaseLog:
-    """One phase's ticks: how late each started, (GCS time, vehicle time) at its first tick
-    with a vehicle time and at its last."""
+    """One phase's ticks: how late each started, how many deadlines it skipped (a tick that
+    ended more than a period late), (GCS time, vehicle time) at its first tick with a vehicle
+    time and at its last."""
 
     jitter_ms: list[float]
     first: tuple[float, float]
     last: tuple[float, float]
+    skipped: int = 0
 
 
 class Recorder:
@@ -52,6 +54,7 @@ class Recorder:
         self.ticks_sent = np.zeros(n, dtype=int)
         self.jitter_ms: list[float] = []
         self._phases: dict[str, _PhaseLog] = {}
+        self._phase: _PhaseLog | None = None  # the last recorded tick's
         self._csv_file: IO[str] | None = None
         self._csv: Any = None
         self._last_flush = -math.inf
@@ -78,6 +81,7 @@ class Recorder:
         if self.jitter_ms:  # the first tick has no deadline before it
             times = (tick.now, vehicle_s)
             log = self._phases.setdefault(tick.phase.value, _PhaseLog([], times, times))
+            self._phase = log
             log.jitter_ms.append(jitter_ms)
             log.last = times
             if math.isnan(log.first[1]):  # no vehicle time yet (no state came in)
@@ -118,6 +122,12 @@ class Recorder:
             self._last_flush = tick.now
             self._csv_file.flush()
 
+    def skipped(self, deadlines: int) -> None:
+        """The last recorded tick ended ``deadlines`` whole periods late: the schedule skips
+        them (gcs.station), and they are counted against that tick's phase."""
+        if self._phase is not None:
+            self._phase.skipped += deadlines
+
     def settled(self) -> np.ndarray:
         """(N,) norm of each vehicle's mean error vector over the last FINAL_WINDOW_S."""
         total = np.zeros((3, self.fleet.n))
@@ -152,6 +162,7 @@ class Recorder:
             phases[name] = {
                 "ticks": len(log.jitter_ms),
                 "tick_jitter_ms": _spread(log.jitter_ms),
+                "skipped_ticks": log.skipped,
                 "vehicle_time_rate": _num(rate),
             }
         return {

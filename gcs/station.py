@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import signal
 import time
@@ -394,11 +395,16 @@ class Station:
                 self._pace(self.links, time.monotonic())
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(signal.SIGINT, self._interrupt)
+            # What exists now lives the whole flight (the mission, the fleet, numba's and
+            # pymavlink's objects): frozen out of the collector's sight, a full collection scans
+            # only what the flight makes, instead of stalling a tick at 254 vehicles (41 ms).
+            gc.freeze()
             await self._schedule()
         except BaseException as exc:
             error = f"{type(exc).__name__}: {exc}"
             raise
         finally:
+            gc.unfreeze()  # a station run in a longer process (the tests) leaves it as it was
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.remove_signal_handler(signal.SIGINT)
             self._restore_streams()
@@ -451,7 +457,8 @@ class Station:
         live = Live(console=self.console, auto_refresh=False, transient=False)
         show = self.options.live and self.console.is_terminal
         last_status = -1.0
-        k = 0
+        # The first deadline is now: the warm-up and the links' opening are not late ticks.
+        k = math.ceil(self.clock.now() / period)
         with live if show else contextlib.nullcontext():
             while not self._stop.is_set() and not self.sequence.finished:
                 jitter_ms = await self.clock.wait_until(k * period)
@@ -474,6 +481,7 @@ class Station:
                 late = int((self.clock.now() - k * period) // period)
                 if late > 0:
                     self.overruns += late
+                    self.recorder.skipped(late)
                     k += late
 
 

@@ -119,6 +119,8 @@ def test_the_report_splits_jitter_and_the_vehicles_clock_rate_by_phase() -> None
             vehicle_s = math.nan  # no state yet
         tick = Tick(now, phase, None, zero, zero, None, None, flags, flags.astype(int))
         recorder.record(tick, 9.0 if k in (150, 151) else 1.0, vehicle_s)
+        if k in (50, 200):
+            recorder.skipped(3 if k == 50 else 1)  # that tick ended whole periods late
     phases = recorder.summary()["phases"]
     assert list(phases) == ["connect", "formation"]
     assert phases["connect"]["ticks"] == 99  # the first tick has no deadline
@@ -127,4 +129,5 @@ def test_the_report_splits_jitter_and_the_vehicles_clock_rate_by_phase() -> None
     assert phases["formation"]["vehicle_time_rate"] == pytest.approx(0.5)
     assert phases["connect"]["tick_jitter_ms"]["max"] == 1.0
     assert phases["formation"]["tick_jitter_ms"]["max"] == 9.0
+    assert (phases["connect"]["skipped_ticks"], phases["formation"]["skipped_ticks"]) == (3, 1)
     assert json.loads(json.dumps(phases)) == phases

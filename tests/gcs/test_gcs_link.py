@@ -264,6 +264,33 @@ async def test_station_keeps_its_report_when_a_link_cannot_open(tmp_path: Path) 
     assert (tmp_path / "flight.tlog").exists() and (tmp_path / "ticks.csv").exists()
 
 
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_the_schedule_starts_when_the_station_does_not_when_it_was_built(
+    tmp_path: Path,
+) -> None:
+    """What happens before the first tick (numba compiling the law on a cold cache took 12.5 s
+    at 254 vehicles) is no late tick: the schedule's first deadline is the clock's now, so the
+    station neither counts 600 overruns nor skips them against the connect step."""
+    from e2e_harness import until
+
+    from gcs.core.mission import load_mission
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    url = f"udpin://127.0.0.1:{free_udp_ports(1)}"
+    station = Station(mission, Options(urls=[url], log_dir=tmp_path, live=False))
+    station.clock.t0 -= 5.0  # built five seconds ago: 250 periods
+    flight = asyncio.create_task(station.run())
+    try:
+        await until(lambda: len(station.recorder.jitter_ms) >= 10, 10.0, "ten ticks")
+    finally:
+        station._stop.set()
+        report = await asyncio.wait_for(flight, 10.0)
+    assert report["overruns"] < 50, report["overruns"]  # a loaded machine may skip a few
+    assert report["phases"]["connect"]["skipped_ticks"] == report["overruns"]
+
+
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
     """(message types, rejection reasons) of one datagram through ``codec``."""
     msgs, errors = codec.decode(packet)
