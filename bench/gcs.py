@@ -88,6 +88,7 @@ from rich.console import Console
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from gcs.clock import WallClock  # noqa: E402
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.mavlink import packer, px4  # noqa: E402
@@ -289,20 +290,14 @@ def messages_per_s(n: int, streams: str) -> float:
     return n * sum(stream_rates(streams).values())
 
 
-class BenchClock:
-    """The station's clock in the sans-I/O tick cost: the bench's own time, ``t`` (s)."""
+class BenchClock(WallClock):
+    """The station's clock in the sans-I/O tick cost: the bench's own time, ``t`` (s); it
+    takes the vehicles' times as ``gcs fly``'s wall clock does, at that clock's cost."""
 
     t = 0.0
-    rejected = 0
 
     def now(self) -> float:
         return self.t
-
-    def observe(self, msg: mavlink.MAVLink_message) -> None:
-        """The bench's time ignores the vehicles."""
-
-    def observe_ms(self, t_ms: float) -> None:
-        """The bench's time ignores the vehicles."""
 
 
 def bench_station(n: int, urls: list[str] | None = None, log_dir: Path | None = None) -> Station:

@@ -12,9 +12,9 @@
   on the new offset between vehicle and wall time (the emulator restarted, ahead). Times behind
   the clock (a vehicle that rebooted) are never followed backwards.
 
-Both offer ``now()``, ``observe(msg)``, ``observe_ms(time_boot_ms)``, ``vehicle_s`` (the newest
-vehicle time seen, for the report) and ``await wait_until(t)``; the schedule in
-:mod:`gcs.station` uses nothing else.
+Both offer ``now()``, ``observe(msg)``, ``observe_ms(time_boot_ms)``, ``observe_many`` (a
+burst's times), ``vehicle_s`` (the newest vehicle time seen, for the report) and
+``await wait_until(t)``; the schedule in :mod:`gcs.station` uses nothing else.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import contextlib
 import math
 import time
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 
@@ -37,6 +38,11 @@ class _Clock:
 
     def observe_ms(self, t_ms: float) -> None:
         raise NotImplementedError
+
+    def observe_many(self, t_ms: np.ndarray) -> None:
+        """:meth:`observe_ms` of each of a burst's times, in order."""
+        for t in t_ms.tolist():
+            self.observe_ms(t)
 
 
 class WallClock(_Clock):
@@ -60,6 +66,11 @@ class WallClock(_Clock):
     def observe_ms(self, t_ms: float) -> None:
         if t_ms > self._newest_ms:
             self._newest_ms = t_ms
+
+    def observe_many(self, t_ms: np.ndarray) -> None:
+        """It keeps only the newest: one max for the burst."""
+        if t_ms.size:
+            self.observe_ms(float(t_ms.max()))
 
     async def wait_until(self, t: float) -> float:
         """Sleep until GCS time ``t``; returns how late we woke, in wall milliseconds."""

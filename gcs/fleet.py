@@ -171,12 +171,13 @@ class Fleet:
         left = self.states.take(slots, kinds, values, now, self.max_position_m)
         if left.any():
             for k in np.flatnonzero(left).tolist():
-                self._vehicle(int(slots[k])).take_state(int(kinds[k]), values[k].tolist(), now)
+                self.vehicle(int(slots[k])).take_state(int(kinds[k]), values[k].tolist(), now)
         if self.states.stale[slots].any():
             for k in set(slots[~left].tolist()):
-                self._vehicle(k).refresh(now)
+                self.vehicle(k).refresh(now)
 
-    def _vehicle(self, slot: int) -> Vehicle:
+    def vehicle(self, slot: int) -> Vehicle:
+        """The vehicle in ``slot`` (one that has one)."""
         vehicle = self.slots[slot]
         assert vehicle is not None, f"slot {slot} has no vehicle"
         return vehicle

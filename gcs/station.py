@@ -25,6 +25,7 @@ import signal
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from itertools import repeat
 from pathlib import Path
 from typing import IO, Any
 
@@ -155,6 +156,8 @@ class Station:
         self.links: list[Link] = []
         self._pacing: list[_Pacing] = []  # the links that can be read once a tick
         self.routes: dict[int, tuple[Link, Addr]] = {}
+        # Per link, (system id, address) -> slot of a vehicle pinned there (_admit_state).
+        self._pinned: dict[Link, dict[tuple[int, Addr], int]] = {}
         self.tlog: Tlog | None = None
         self.events: IO[str] | None = None  # every notice and step, as it came
         self.digest = Digest(mission.n)
@@ -179,36 +182,59 @@ class Station:
     def _on_states(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
         """A burst's LOCAL_POSITION_NED and ATTITUDE, decoded compiled: each vehicle admitted
         once for its path (every dropped state counted, as one by one), the vehicle clock fed
-        every sample, and the states taken by the fleet at once (gcs.fleet.Fleet.take_states)."""
+        every sample, and the states taken by the fleet at once (gcs.fleet.Fleet.take_states).
+        A (system id, address) whose vehicle is pinned there is looked up in ``_pinned``: one
+        C-level map over the burst, where admission was a Python call per vehicle."""
         keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
-        admitted = {key: self._admit_state(link, *key) for key in dict.fromkeys(keys)}
-        if None in admitted.values():  # rare: a spoofer, a vehicle before its heartbeat
-            for key, count in Counter(k for k in keys if admitted[k] is None).items():
-                for _ in range(count - 1):
-                    self._admit(link, key[0], False, key[1])
-        rows = [j for j, key in enumerate(keys) if admitted[key] is not None]
-        if not rows:
-            return
-        observe = self.clock.observe_ms
-        for t_ms in hot.values[rows, 0].tolist():
-            observe(t_ms)
+        pinned = self._pinned.setdefault(link, {})
+        slots = np.fromiter(map(pinned.get, keys, repeat(-1)), dtype=np.int64, count=len(keys))
+        if (slots < 0).any():
+            slots = self._admit_states(link, keys, slots)
+            rows = np.flatnonzero(slots >= 0)
+            if not rows.size:
+                return
+            hot, slots = HotStates(hot.ids[rows], hot.values[rows]), slots[rows]
+        self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
-        vehicles = [v for v in admitted.values() if v is not None]
+        vehicles = [self.fleet.vehicle(k) for k in np.unique(slots).tolist()]
         for vehicle in vehicles:
             vehicle.heard(now)
-        slots = np.array([v.slot for v in (admitted[keys[j]] for j in rows) if v is not None])
-        self.fleet.take_states(slots, hot.kind[rows], hot.values[rows], now)
+        self.fleet.take_states(slots, hot.kind, hot.values, now)
         for vehicle in vehicles:
             if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
                 self._flush_vehicle(vehicle)
 
+    def _admit_states(
+        self, link: Link, keys: list[tuple[int, Addr]], slots: np.ndarray
+    ) -> np.ndarray:
+        """``slots`` with the rows not in ``_pinned`` (-1) admitted: each key once, every
+        dropped state counted (a spoofer, a vehicle before its heartbeat); -1 stays dropped."""
+        admitted = {
+            key: self._admit_state(link, *key)
+            for key, slot in zip(keys, slots.tolist(), strict=True)
+            if slot < 0
+        }
+        dropped = Counter(key for key in keys if key in admitted and admitted[key] is None)
+        for key, count in dropped.items():
+            for _ in range(count - 1):
+                self._admit(link, key[0], False, key[1])
+        out = slots.copy()
+        for j, key in enumerate(keys):
+            vehicle = admitted.get(key)
+            if vehicle is not None:
+                out[j] = vehicle.slot
+        return out
+
     def _admit_state(self, link: Link, sysid: int, addr: Addr) -> Vehicle | None:
         """:meth:`_admit` of a state (not a heartbeat): at once for a vehicle on the path it is
-        pinned to (every state of a healthy flight; its route is already that path)."""
+        pinned to (every state of a healthy flight; its route is already that path), which
+        ``_pinned`` then keeps until a route changes."""
         if self.plan is None:
             path = (link, None if link.carrier.stream else addr)
             if self.fleet.paths.get(sysid) == path and self.routes.get(sysid) == (link, addr):
-                return self.fleet.by_sysid[sysid]
+                vehicle = self.fleet.by_sysid[sysid]
+                self._pinned.setdefault(link, {})[(sysid, addr)] = vehicle.slot
+                return vehicle
         return self._admit(link, sysid, False, addr)
 
     def _admit(self, link: Link, sysid: int, is_autopilot: bool, addr: Addr) -> Vehicle | None:
@@ -230,6 +256,8 @@ class Station:
                     f"system id; it is pinned to {pinned[0]}:{pinned[1]} (ignored, counted)[/]"
                 )
             return None
+        if self.routes.get(sysid) != (link, addr):
+            self._pinned.clear()  # a vehicle moved: its states are admitted afresh
         self.routes[sysid] = (link, addr)
         for text in self.fleet.repinned:
             self.console.print(f"[yellow]{text}[/]")

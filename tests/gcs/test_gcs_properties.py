@@ -690,3 +690,74 @@ def test_drops_of_one_kind_keep_at_most_one_key_more(
                 continue  # the one vehicle it knows: its drops would be of other kinds
             assert fleet.admit(sysid, heartbeat, path) == fleet_module.UNKNOWN_SYSID
             assert len(fleet.dropped) <= max_keys + 1
+
+
+class _Uncached(dict):  # type: ignore[type-arg]
+    """A station's ``_pinned`` that keeps nothing: every state admitted the slow way."""
+
+    def setdefault(self, key: Any, default: Any = None) -> Any:
+        return {}
+
+
+STATION_OPS = st.lists(
+    st.one_of(
+        st.tuples(st.just("heartbeat"), SYSIDS, ADDRS),
+        st.tuples(st.just("lost"), SYSIDS, st.booleans()),
+        st.tuples(st.just("states"), st.lists(st.tuples(SYSIDS, ADDRS), min_size=1, max_size=12)),
+    ),
+    max_size=60,
+)
+
+
+@properties(200)
+@given(STATION_OPS)
+@example(  # pinned at one port, lost, heard again at another: the first port's states dropped
+    [
+        ("heartbeat", 1, ("127.0.0.1", 14580)),
+        ("states", [(1, ("127.0.0.1", 14580))]),
+        ("lost", 1, True),
+        ("heartbeat", 1, ("127.0.0.1", 14581)),
+        ("states", [(1, ("127.0.0.1", 14580)), (1, ("127.0.0.1", 14581))]),
+    ]
+)
+def test_states_admitted_from_the_pinned_table_are_those_admitted_one_by_one(
+    ops: list[tuple[Any, ...]],
+) -> None:
+    """gcs.station keeps (system id, address) -> slot of every vehicle pinned there, so that a
+    burst's states are admitted in one lookup: whatever heartbeats pin, lose and move the
+    vehicles, it admits, drops and counts the same states as a station admitting each one
+    through Fleet.admit, and leaves the same routes and state table."""
+    from gcs.mavlink.fastcodec import HotStates
+    from gcs.mavlink.link import Link
+    from gcs.mavlink.urls import parse_url
+    from gcs.station import Options, Station
+
+    mission = tetrahedron()
+    link = Link(parse_url("udpin://127.0.0.1:14550"), lambda *_: None)
+    cached, uncached = (Station(mission, Options(live=False)) for _ in range(2))
+    uncached._pinned = _Uncached()
+    t_ms = 0.0
+    for op in ops:
+        for station in (cached, uncached):
+            if op[0] == "heartbeat":
+                station._admit(link, op[1], True, op[2])
+            elif op[0] == "lost" and op[1] in station.fleet.by_sysid:
+                station.fleet.by_sysid[op[1]].lost = op[2]
+            elif op[0] == "states":
+                keys = op[1]
+                k = len(keys)
+                ids = np.zeros((k, 4), dtype=np.int64)
+                ids[:, 1] = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+                ids[:, 2] = [sysid for sysid, _ in keys]
+                values = np.zeros((k, 8))
+                values[:, 0] = t_ms + np.arange(k)
+                values[:, 1] = np.arange(k)  # x: which state of the burst it was
+                values[:, 7] = math.nan
+                station._on_states(link, HotStates(ids, values), [addr for _, addr in keys])
+        t_ms += 20.0
+        assert cached.fleet.dropped == uncached.fleet.dropped
+        assert cached.routes == uncached.routes and cached.fleet.paths == uncached.fleet.paths
+        np.testing.assert_array_equal(cached.fleet.states.p, uncached.fleet.states.p)
+        assert cached.clock.vehicle_s == uncached.clock.vehicle_s or (
+            math.isnan(cached.clock.vehicle_s) and math.isnan(uncached.clock.vehicle_s)
+        )
