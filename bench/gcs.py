@@ -1,15 +1,18 @@
 """The ground station's 50 Hz loop, PX4's default and minimal stream sets, beside MAVSDK's.
 
 ``python -m bench gcs [--sizes 8 64 254] [--streams px4 minimal] [--seconds 5] [--json FILE]
-[--no-mavsdk]`` (or ``python bench/gcs.py ...``).
+[--no-mavsdk] [--state-rate 50]`` (or ``python bench/gcs.py ...``). ``--state-rate HZ``: the
+vehicles send LOCAL_POSITION_NED and ATTITUDE at that rate, and the station asks for it, as
+``gcs fly --state-rate`` does (default 50; 100 halves how long a state waits for its tick).
 
 MAVLink system ids are 1..255 and 255 is this GCS, so 254 vehicles stand in for "256".
 
 For N vehicles on a ring graph (every vehicle in range), all commanded in the formation phase,
 and each of two **stream sets** the vehicles send (``--streams``):
 
-* ``minimal``: LOCAL_POSITION_NED and ATTITUDE at 50 Hz, HEARTBEAT at 1 Hz (what the GCS asks
-  for on a slow link, gcs.vehicle ``streams="minimal"``, less the 1 Hz health);
+* ``minimal``: LOCAL_POSITION_NED and ATTITUDE at 50 Hz (the state rate), HEARTBEAT at 1 Hz
+  (what the GCS asks for on a slow link, gcs.vehicle ``streams="minimal"``, less the 1 Hz
+  health);
 * ``px4``: PX4's default streams on its onboard/offboard link, every stream of
   ``gcs.mavlink.px4.DEFAULT_STREAM_RATES_HZ`` at its rate (~370 messages/s a vehicle) with
   LOCAL_POSITION_NED and ATTITUDE at the 50 Hz the GCS requests: what arrives before PX4 has
@@ -109,15 +112,19 @@ EMITTER_ADDR = ("127.0.0.1", 14580)  # where the tick-cost decoder pretends the 
 WARM_UP_S = 1.0  # ticks before the latency run measures
 STAMP_PER_S = 1e4  # the emitter's LOCAL_POSITION_NED time_boot_ms: time.monotonic() in 0.1 ms
 BEHIND = 0.9  # emitter_rate_ratio below this: a warning row
+# LOCAL_POSITION_NED and ATTITUDE, Hz, as the station asks for them (gcs fly --state-rate);
+# --state-rate sets it for the run, its subprocesses included.
+STATE_RATE_HZ = px4.CONTROL_STREAM_RATES_HZ["LOCAL_POSITION_NED"]
 
 
 def stream_rates(streams: str) -> dict[str, float]:
     """Message name -> Hz a vehicle sends in stream set ``streams``."""
+    state = dict.fromkeys(px4.CONTROL_STREAM_RATES_HZ, STATE_RATE_HZ)
     if streams == "minimal":
-        return {"HEARTBEAT": 1.0} | px4.CONTROL_STREAM_RATES_HZ
+        return {"HEARTBEAT": 1.0} | state
     # PX4's defaults, the state at the rate the GCS asks for; CURRENT_MODE is not in pymavlink's
     # common dialect (2.4.50) and is left out.
-    rates = px4.DEFAULT_STREAM_RATES_HZ | px4.CONTROL_STREAM_RATES_HZ
+    rates = px4.DEFAULT_STREAM_RATES_HZ | state
     return {name: hz for name, hz in rates.items() if hasattr(mavlink, f"MAVLINK_MSG_ID_{name}")}
 
 
@@ -305,7 +312,7 @@ def bench_station(n: int, urls: list[str] | None = None, log_dir: Path | None = 
     logging to ``log_dir`` as ``gcs fly`` does (its tlog and ticks.csv), or not at all."""
     return Station(
         ring_mission(n).with_duration(3600.0),  # never done within a bench run
-        Options(urls=urls or [], live=False, log_dir=log_dir),
+        Options(urls=urls or [], live=False, log_dir=log_dir, state_rate_hz=STATE_RATE_HZ),
         Console(file=io.StringIO()),
     )
 
@@ -362,8 +369,9 @@ def emit(n: int, port: int, seconds: float, streams: str) -> None:
     mission = ring_mission(n)
     slots = schedule(mission, streams)
     # LOCAL_POSITION_NED is stamped as it goes (time_boot_ms: time.monotonic() in 0.1 ms, see
-    # STAMP_PER_S): the GCS measures its latency from the send. It goes at 50 Hz, so each slot's
-    # vehicles send theirs every period: one batch of rows per slot, framed at send time.
+    # STAMP_PER_S): the GCS measures its latency from the send. At STATE_RATE_HZ each slot's
+    # vehicles send theirs every ``step`` slots: one batch of rows per slot, framed at send time.
+    step = round(SLOTS * RATE_HZ / STATE_RATE_HZ)
     positions = {p["LOCAL_POSITION_NED"] for p in vehicle_packets(mission, streams)}
     slots = [[d for d in slot if d not in positions] for slot in slots]
     stamped: list[tuple[packer.Batch, list[int]]] = []
@@ -392,9 +400,10 @@ def emit(n: int, port: int, seconds: float, streams: str) -> None:
     sent = failed = k = 0
     t0, cpu0 = time.monotonic(), time.process_time()
     while not stop and time.monotonic() - t0 < seconds:
-        batch, sysids = stamped[k % SLOTS]
-        batch.rows["time_boot_ms"] = int(time.monotonic() * STAMP_PER_S) & 0xFFFFFFFF
-        packets = packer.packets(batch, [k & 0xFF] * len(sysids), sysids, 1)
+        packets = []
+        for batch, sysids in stamped[k % step :: step]:
+            batch.rows["time_boot_ms"] = int(time.monotonic() * STAMP_PER_S) & 0xFFFFFFFF
+            packets += packer.packets(batch, [k & 0xFF] * len(sysids), sysids, 1)
         for data in packets + slots[k % len(slots)]:
             try:
                 send(data)
@@ -420,6 +429,7 @@ def emit(n: int, port: int, seconds: float, streams: str) -> None:
 
 def start_emitter(n: int, port: int, seconds: float, streams: str) -> subprocess.Popen[str]:
     args = [sys.executable, __file__, "--emit", str(n), str(port), str(seconds), streams]
+    args += ["--state-rate", str(STATE_RATE_HZ)]
     return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
 
 
@@ -579,6 +589,7 @@ def mavsdk_in_subprocess(n: int, seconds: float, streams: str) -> dict[str, floa
     """:func:`mavsdk_loop` in its own process (its threads and CPU time apart from ours); None
     if it failed or MAVSDK did not discover every vehicle."""
     args = [sys.executable, __file__, "--mavsdk", str(n), "--seconds", str(seconds)]
+    args += ["--state-rate", str(STATE_RATE_HZ)]
     try:
         out = subprocess.run(
             [*args, "--streams", streams],
@@ -620,6 +631,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         "cores": os.cpu_count(),
         "load_1min": os.getloadavg()[0],
         "seconds": seconds,
+        "state_rate_hz": STATE_RATE_HZ,
     }
     if mav is not None:
         row["mavsdk_cpu_pct"] = mav["cpu_pct"]
@@ -667,15 +679,28 @@ def print_row(row: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    global STATE_RATE_HZ
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[8, 64, 254])
     parser.add_argument("--seconds", type=float, default=5.0)
     parser.add_argument("--streams", nargs="+", choices=STREAM_SETS, default=list(STREAM_SETS))
     parser.add_argument("--json", type=Path, help="also write the rows here, a list of objects")
     parser.add_argument("--no-mavsdk", action="store_true", help="skip the MAVSDK loop")
+    parser.add_argument(
+        "--state-rate",
+        type=float,
+        default=STATE_RATE_HZ,
+        metavar="HZ",
+        help="LOCAL_POSITION_NED and ATTITUDE rate (gcs fly --state-rate): the control rate "
+        "times 1, 2, 4, 5 or 10",
+    )
     parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    STATE_RATE_HZ = args.state_rate
+    step = SLOTS * RATE_HZ / STATE_RATE_HZ
+    if not (step >= 1 and step == round(step)):
+        parser.error(f"--state-rate: {RATE_HZ:g} Hz times 1, 2, 4, 5 or 10 (the emitter's slots)")
     if args.emit:
         emit(int(args.emit[0]), int(args.emit[1]), float(args.emit[2]), args.emit[3])
         return
@@ -685,8 +710,8 @@ def main() -> None:
     if any(not 1 <= n <= 254 for n in args.sizes):
         parser.error("--sizes: 1 to 254 vehicles (system ids 1..254; 255 is the GCS)")
     print(
-        f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz; "
-        f"{args.seconds:g} s per run"
+        f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz, "
+        f"states at {STATE_RATE_HZ:g} Hz; {args.seconds:g} s per run"
     )
     print(" | ".join(head for head, *_ in COLUMNS), flush=True)
     rows = []

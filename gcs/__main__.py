@@ -95,6 +95,14 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
         "and 1 Hz health only (the default on a slow link)",
     )
     p.add_argument(
+        "--state-rate",
+        type=_positive,
+        metavar="HZ",
+        help="rate of LOCAL_POSITION_NED and ATTITUDE asked of each vehicle (default "
+        f"{px4.CONTROL_STREAM_RATES_HZ['LOCAL_POSITION_NED']:g}, at least the control rate); "
+        "twice the control rate halves how long a state waits for its tick, for more traffic",
+    )
+    p.add_argument(
         "--second-path",
         action="append",
         default=[],
@@ -191,8 +199,19 @@ def _options(
         link_bps=args.link_bps,
         streams=args.streams,
         second_paths=[_host_port(text) for text in args.second_path],
+        state_rate_hz=args.state_rate,
     )
     capacity = link_capacity(options)
+    if args.state_rate is not None and capacity is not None:
+        raise UsageError(
+            f"--state-rate {args.state_rate:g}: a slow link's rates are planned from its "
+            'capacity (docs/security.md, "Slow links"); leave it out'
+        )
+    if args.state_rate is not None and args.state_rate < options.rate_hz:
+        raise UsageError(
+            f"--state-rate {args.state_rate:g}: below the control rate ({options.rate_hz:g} Hz); "
+            "ticks would take the same states again"
+        )
     if capacity is not None:  # refuse a link too slow before anything starts
         budget.plan(mission.n, capacity, options.rate_hz, options.command, key is not None)
     return options

@@ -92,6 +92,10 @@ class Options:
     live: bool = True
     link_bps: float | None = None  # capacity of a slow link (gcs.budget); serial: its baud
     streams: Streams | None = None  # None: "minimal" on a slow link, else "px4"
+    # LOCAL_POSITION_NED and ATTITUDE asked of each vehicle, Hz (None: px4.CONTROL_STREAM_RATES_HZ;
+    # a slow link's are planned, gcs.budget). Above the control rate a state waits less for
+    # its tick: lower latency for more traffic.
+    state_rate_hz: float | None = None
     second_paths: list[Addr] = field(default_factory=list)  # gcs.fleet: declared second paths
 
 
@@ -127,7 +131,7 @@ class Station:
         )
         self.rate_hz = options.rate_hz if self.plan is None else self.plan.rate_hz
         streams = options.streams or ("px4" if self.plan is None else "minimal")
-        state_rate = px4.CONTROL_STREAM_RATES_HZ["LOCAL_POSITION_NED"]
+        state_rate = options.state_rate_hz or px4.CONTROL_STREAM_RATES_HZ["LOCAL_POSITION_NED"]
         self.fleet = Fleet(
             n,
             None if assign == "discovery" else mission.sysids(),

@@ -58,6 +58,11 @@ def test_help_and_version() -> None:
         (["fly", TETRA, "--signing-key", "no-such-key"], "signing key no-such-key: cannot read"),
         (["fly", TETRA, "--command", "thrust"], "invalid choice: 'thrust'"),
         (["fly", TETRA, "--rate", "-5"], "expected a positive number"),
+        (["fly", TETRA, "--state-rate", "20"], "below the control rate (50 Hz)"),
+        (
+            ["fly", TETRA, "--state-rate", "100", "--link-bps", "57600"],
+            "a slow link's rates are planned from its capacity",
+        ),
     ],
 )
 def test_user_mistakes_are_one_line_and_exit_2(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,6 +53,26 @@ def test_first_heartbeat_asks_for_streams_origin_and_hover() -> None:
     reads = [m for m in out if m.get_type() == "PARAM_REQUEST_READ"]
     assert reads[0].param_id == "MPC_THR_HOVER" and reads[0].target_system == 1
     assert "AUTO.LOITER" in notices[0].text and not v.armed
+
+
+@pytest.mark.parametrize(("flag", "interval_us"), [([], 20000.0), (["--state-rate", "100"], 1e4)])
+def test_every_vehicle_is_asked_for_its_states_at_the_state_rate(
+    tmp_path: Path, flag: list[str], interval_us: float
+) -> None:
+    """``gcs fly --state-rate HZ`` reaches every vehicle's SET_MESSAGE_INTERVALs (default 50 Hz,
+    the control rate's default), for LOCAL_POSITION_NED and ATTITUDE alike."""
+    from gcs.__main__ import _options, build_parser
+    from gcs.core.mission import load_mission
+    from gcs.station import Station
+
+    path = Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml"
+    mission = load_mission(path)
+    args = build_parser().parse_args(["fly", str(path), "--log", str(tmp_path), *flag])
+    station = Station(mission, _options(args, mission, 1.0, False))
+    for vehicle in station.fleet.vehicles:
+        intervals = {msg_id: us for _, msg_id, us in vehicle.stream_intervals()}
+        assert intervals[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == interval_us
+        assert intervals[mavlink.MAVLINK_MSG_ID_ATTITUDE] == interval_us
 
 
 def test_decodes_state_and_ignores_other_components_heartbeats() -> None:
