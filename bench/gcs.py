@@ -162,8 +162,14 @@ def settle(vehicle: Vehicle) -> None:
         vehicle.handle(mav.decode(bytearray(msg.pack(mav))), 0.0)
 
     hear(plausible_message("HEARTBEAT", 0.0))
-    for msg in vehicle.drain()[0]:
-        if msg.get_type() == "COMMAND_LONG":
+    while True:  # the fleet's command budget lets a connection's commands out a tick's worth
+        if vehicle.command_budget is not None:
+            vehicle.command_budget.refill()
+        vehicle.poll(0.0)
+        commands = [m for m in vehicle.drain()[0] if m.get_type() == "COMMAND_LONG"]
+        if not commands:
+            break
+        for msg in commands:
             hear(mavlink.MAVLink_command_ack_message(msg.command, 0, 0, 0, GCS_SYSTEM_ID, 0))
     for name, (_, value) in px4.PARAM_DEFAULTS.items():
         if name in px4.READ_PARAMS:

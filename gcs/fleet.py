@@ -26,7 +26,7 @@ from gcs.core import frames
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr
 from gcs.states import StateTable
-from gcs.vehicle import Streams, Vehicle
+from gcs.vehicle import CommandBudget, Streams, Vehicle
 
 # Where a vehicle's packets come from: (the link, the remote address, or None on a stream link,
 # whose one peer changes address with every reconnection).
@@ -63,6 +63,7 @@ class VehicleOptions(TypedDict, total=False):
     state_rate_hz: float
     streams: Streams
     command_window: int | None
+    command_budget: CommandBudget | None
     max_position_m: float
 
 
@@ -80,6 +81,7 @@ class Fleet:
         self.initial_positions = np.asarray(initial_positions, dtype=float)
         self._vehicle_kw = vehicle_kw
         self.max_position_m = vehicle_kw.get("max_position_m", inputs.MAX_POSITION_M)
+        self.command_budget = vehicle_kw.get("command_budget")  # one, shared by every vehicle
         self.slots: list[Vehicle | None] = [None] * n
         self.states = StateTable.empty(n)  # every vehicle's row, by slot
         self.by_sysid: dict[int, Vehicle] = {}

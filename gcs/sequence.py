@@ -254,6 +254,8 @@ class Sequence:
     # ------------------------------------------------------------------ the machine
     def tick(self, now: float) -> Tick:
         """Advance the sequence to ``now`` and queue every vehicle's messages for this tick."""
+        if self.fleet.command_budget is not None:
+            self.fleet.command_budget.refill()  # the commands held back go first, in slot order
         for vehicle in self.fleet.vehicles:
             vehicle.poll(now)
         state = self.fleet.state(now)

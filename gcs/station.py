@@ -49,11 +49,15 @@ from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
 from gcs.sequence import IDLE_RATE_HZ, Config, Sequence
 from gcs.setpoints import CommandKind
-from gcs.vehicle import HANDLED_IDS, Streams, Vehicle
+from gcs.vehicle import HANDLED_IDS, CommandBudget, Streams, Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0
 QUIETEN_PERIOD_S = 1.0
 MAX_QUIETENED_PEERS = 64
+# COMMAND_LONGs the whole fleet sends per tick (gcs.vehicle.CommandBudget): a connection is 27
+# per vehicle, each about 65 us of pymavlink (encoding it, decoding and taking its ACK), so 50
+# are about 3 ms of a 20 ms period; 254 vehicles are connected in 2.5 s, armed in 6 ticks.
+FLEET_COMMANDS_PER_TICK = 50
 SLOW_LINK_COMMAND_WINDOW = 2  # commands awaiting an ACK at once per vehicle on a slow link
 STATUS_PERIOD_S = 0.25  # wall seconds between live-status refreshes
 EVENTS_LOG = "events.log"
@@ -143,6 +147,7 @@ class Station:
             state_rate_hz=state_rate if self.plan is None else self.rate_hz,
             streams=streams,
             command_window=None if self.plan is None else SLOW_LINK_COMMAND_WINDOW,
+            command_budget=CommandBudget(FLEET_COMMANDS_PER_TICK),
         )
         self.fleet.second_paths = set(options.second_paths)
         self.sequence = Sequence.for_mission(
@@ -200,7 +205,8 @@ class Station:
             hot, slots = HotStates(hot.ids[rows], hot.values[rows]), slots[rows]
         self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
-        vehicles = [self.fleet.vehicle(k) for k in np.unique(slots).tolist()]
+        heard = np.flatnonzero(np.bincount(slots, minlength=self.fleet.n))  # np.unique: 8x as long
+        vehicles = [self.fleet.vehicle(k) for k in heard.tolist()]
         for vehicle in vehicles:
             vehicle.heard(now)
         self.fleet.take_states(slots, hot.kind, hot.values, now)

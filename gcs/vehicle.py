@@ -82,6 +82,28 @@ class Notice:
 
 
 @dataclass
+class CommandBudget:
+    """How many COMMAND_LONGs the whole fleet may still send before the next control tick
+    refills it (gcs.sequence): 254 vehicles' connection is 6,350 commands, whose encoding and
+    ACKs through pymavlink held every tick of that second past its deadline when they all went
+    out as each vehicle's heartbeat came in. A command held back waits in its vehicle's queue,
+    as for the command window, and its timeout starts when it is sent."""
+
+    per_tick: int
+    left: int = 0
+
+    def refill(self) -> None:
+        self.left = self.per_tick
+
+    def take(self) -> bool:
+        """One command's place, if there is one left."""
+        if self.left <= 0:
+            return False
+        self.left -= 1
+        return True
+
+
+@dataclass
 class _Pending:
     msg: Message
     command: int
@@ -107,6 +129,8 @@ class Vehicle:
     # Commands awaiting their ACK at once (None: any number). A slow link cannot take the 25
     # SET_MESSAGE_INTERVALs of a connection in one burst; MAVLink's command protocol expects one.
     command_window: int | None = None
+    # Shared by the fleet: commands sent per tick by every vehicle together (None: any number).
+    command_budget: CommandBudget | None = None
     max_position_m: float = inputs.MAX_POSITION_M  # inputs.position_bound of the mission's fence
 
     # Decoded state (None until first heard).
@@ -543,12 +567,15 @@ class Vehicle:
         self._send_window(now)
 
     def _send_window(self, now: float) -> None:
-        """Send waiting commands while fewer than ``command_window`` await their ACK."""
+        """Send waiting commands while fewer than ``command_window`` await their ACK and the
+        fleet's ``command_budget`` has room."""
         in_flight = sum(p.sent_at is not None for p in self._pending)
         for pending in self._pending:
             if self.command_window is not None and in_flight >= self.command_window:
                 return
             if pending.sent_at is None:
+                if self.command_budget is not None and not self.command_budget.take():
+                    return
                 pending.sent_at = now
                 in_flight += 1
                 self._outbox.append(pending.msg)

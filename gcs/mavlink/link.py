@@ -85,7 +85,10 @@ class Link:
         # Message ids handed on (None: all); with ``on_states`` the hot ones go there, decoded
         # compiled, and clean datagrams skip pymavlink for all else (:meth:`received_datagrams`).
         self.wanted = wanted
-        self._wanted_ids = np.array(sorted(wanted or ()), dtype=np.int64)
+        # Wanted or not, by message id, as a lookup table (np.isin took 46 us a burst, this 4);
+        # its last entry stands for every id above the highest wanted.
+        self._wanted_table = np.zeros(max(wanted or (0,)) + 2, dtype=np.bool_)
+        self._wanted_table[list(wanted or ())] = True
         self.on_states = on_states
         self._fast = (
             wanted is not None
@@ -167,7 +170,8 @@ class Link:
         joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
         frames, hot, clean = found.frames, found.hot, found.clean
         ok = clean[found.datagram]  # the frames of clean datagrams
-        listed = np.isin(frames.msgid, self._wanted_ids)
+        table = self._wanted_table
+        listed = table[np.minimum(frames.msgid, len(table) - 1)]
         state = np.zeros(len(ok), dtype=np.bool_)
         state[hot.frame] = True
         slow = ok & listed & ~state  # wanted, not a hot state: pymavlink, frame by frame

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import inputs
 from gcs.mavlink import px4
-from gcs.vehicle import Vehicle
+from gcs.vehicle import CommandBudget, Vehicle
 
 PX4 = mavlink.MAVLink(None, 1, 1)
 
@@ -73,6 +73,30 @@ def test_every_vehicle_is_asked_for_its_states_at_the_state_rate(
         intervals = {msg_id: us for _, msg_id, us in vehicle.stream_intervals()}
         assert intervals[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == interval_us
         assert intervals[mavlink.MAVLINK_MSG_ID_ATTITUDE] == interval_us
+
+
+def test_the_fleet_s_command_budget_holds_commands_back_to_the_next_ticks() -> None:
+    """Two vehicles sharing a budget of 10 commands a tick: their 30 connection commands go out
+    10 a tick, in order, the first vehicle's first; none is retried before it was first sent,
+    and each one's ACK timeout starts when it goes."""
+    budget = CommandBudget(10)
+    a, b = Vehicle(1, 0, command_budget=budget), Vehicle(2, 1, command_budget=budget)
+    per_tick: list[tuple[int, int]] = []
+    for k in range(5):
+        now = 0.02 * k
+        budget.refill()
+        for v in (a, b):
+            if k == 0:
+                v.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), now)
+            v.poll(now)
+        per_tick.append(
+            tuple(  # type: ignore[arg-type]
+                sum(m.get_type() == "COMMAND_LONG" for m in v.drain()[0]) for v in (a, b)
+            )
+        )
+    assert per_tick == [(10, 0), (5, 5), (0, 10), (0, 0), (0, 0)]
+    last = b._pending[-1]
+    assert last.attempts == 1 and last.sent_at == pytest.approx(0.04)  # sent at tick 2
 
 
 def test_decodes_state_and_ignores_other_components_heartbeats() -> None:
