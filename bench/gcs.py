@@ -58,7 +58,9 @@ Measured per (N, stream set):
    callbacks, Offboard.set_acceleration_ned per vehicle, the same formation law), in its own
    process against its own emitter of the same stream set, measured after MAVSDK discovered
    every vehicle and a warm-up second: its CPU (all its threads,
-   ``mavsdk_cpu_pct``) and latency, and ``ratio`` = mavsdk_cpu_pct / cpu_pct.
+   ``mavsdk_cpu_pct``), the share of it its Python loop takes (the law and the offboard calls,
+   the main thread's CPU: ``mavsdk_loop_cpu_pct``) and latency, and ``ratio`` =
+   mavsdk_cpu_pct / cpu_pct.
 
 ``--json FILE`` writes the rows as a list of objects (``n``, ``streams``, ``decode_us``,
 ``tick_us``, ``lat_p50_ms``, ``lat_p99_ms``, ``cpu_pct``, ``mavsdk_cpu_pct``, ``ratio``,
@@ -102,7 +104,7 @@ from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
 from gcs.station import Options, Station  # noqa: E402
-from gcs.vehicle import HANDLED_IDS, Vehicle  # noqa: E402
+from gcs.vehicle import Vehicle  # noqa: E402
 
 RATE_HZ = 50.0
 STREAM_SETS = ("px4", "minimal")
@@ -331,7 +333,8 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
     clock = station.clock = other.clock = BenchClock()  # type: ignore[assignment]
     seq = station.sequence
     url = parse_url("udpin://127.0.0.1:14550")  # never opened: no socket
-    link = Link(url, station._on_message, wanted=HANDLED_IDS, on_states=station._on_states)
+    link = Link(url, station._on_message, wanted=station.wanted, on_states=station._on_states)
+    station.links.append(link)  # as the station's own: it narrows their wanted set
     # The same bytes all through pymavlink, as a link without the compiled path takes them, to a
     # station of its own (the first would take a second link's vehicles for spoofers).
     everything = Link(url, other._on_message)
@@ -500,14 +503,19 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     await asyncio.sleep(WARM_UP_S)
     link = station.links[0]
     lat_ms.clear()
-    cpu0, rx0, missed0, t0 = time.process_time(), link.received, station.overruns, time.monotonic()
+    cpu0, rx0, missed0, t0 = (
+        time.process_time(),
+        link.received,
+        station.recorder.skipped_ticks,
+        time.monotonic(),
+    )
     ticks0 = len(station.recorder.jitter_ms)
     await asyncio.sleep(seconds)
     wall = time.monotonic() - t0
     cpu = (time.process_time() - cpu0) / wall
     rx = (link.received - rx0) / wall
     ticks = len(station.recorder.jitter_ms) - ticks0
-    missed, jitter = station.overruns - missed0, station.recorder.jitter_ms[ticks0:]
+    missed, jitter = station.recorder.skipped_ticks - missed0, station.recorder.jitter_ms[ticks0:]
     phase = station.sequence.phase
     station._stop.set()
     await asyncio.wait_for(flight, 10.0)
@@ -566,10 +574,11 @@ def mavsdk_loop(n: int, seconds: float, streams: str) -> dict[str, float]:
         offboard.append(Offboard(system))
     lat_ms: list[float] = []
     active = np.ones(n, dtype=bool)
-    wall0, k, cpu0, start = time.monotonic(), 0, math.nan, math.nan
+    wall0, k, cpu0, start, thread0 = time.monotonic(), 0, math.nan, math.nan, math.nan
     while (elapsed := time.monotonic() - wall0) < WARM_UP_S + seconds:
         if k == int(WARM_UP_S * RATE_HZ):  # a warm-up second first, as for ours
             cpu0, start = time.process_time(), elapsed
+            thread0 = time.thread_time()
             lat_ms.clear()
         k += 1
         time.sleep(max(0.0, wall0 + k / RATE_HZ - time.monotonic()))
@@ -580,13 +589,15 @@ def mavsdk_loop(n: int, seconds: float, streams: str) -> dict[str, float]:
             t_arr = arrived.pop(j, None)
             if t_arr is not None:
                 lat_ms.append((time.monotonic() - t_arr) * 1e3)
-    cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0 - start)
+    wall = time.monotonic() - wall0 - start
+    cpu, loop_cpu = (time.process_time() - cpu0) / wall, (time.thread_time() - thread0) / wall
     emitter = stop_emitter(proc)
     return {
         "systems": float(len(systems)),
         "lat_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms else math.nan,
         "lat_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms else math.nan,
         "cpu_pct": 100.0 * cpu,
+        "loop_cpu_pct": 100.0 * loop_cpu,
         **emitter,
     }
 
@@ -630,6 +641,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         "emitter_rate_ratio": lat["emitter_rate_ratio"],
         "emitter_cpu_pct": lat["emitter_cpu_pct"],
         "mavsdk_cpu_pct": None,
+        "mavsdk_loop_cpu_pct": None,
         "mavsdk_lat_p50_ms": None,
         "mavsdk_lat_p99_ms": None,
         "mavsdk_emitter_rate_ratio": None,
@@ -641,6 +653,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
     }
     if mav is not None:
         row["mavsdk_cpu_pct"] = mav["cpu_pct"]
+        row["mavsdk_loop_cpu_pct"] = mav["loop_cpu_pct"]
         row["mavsdk_lat_p50_ms"] = mav["lat_p50_ms"]
         row["mavsdk_lat_p99_ms"] = mav["lat_p99_ms"]
         row["mavsdk_emitter_rate_ratio"] = mav["emitter_rate_ratio"]
@@ -667,6 +680,7 @@ COLUMNS = (
     ("rx", "gcs_rx_ratio", ".2f", ""),
     ("emitter", "emitter_rate_ratio", ".2f", ""),
     ("MAVSDK CPU %", "mavsdk_cpu_pct", ".1f", ""),
+    ("its loop %", "mavsdk_loop_cpu_pct", ".1f", ""),
     ("MAVSDK lat p50 ms", "mavsdk_lat_p50_ms", ".2f", ""),
     ("MAVSDK/ours CPU", "ratio", ".2f", "x"),
 )

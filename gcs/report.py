@@ -53,6 +53,7 @@ class Recorder:
         self.error = np.full(n, math.nan)
         self.ticks_sent = np.zeros(n, dtype=int)
         self.jitter_ms: list[float] = []
+        self.skipped_ticks = 0  # deadlines the schedule skipped, the first tick's included
         self._phases: dict[str, _PhaseLog] = {}
         self._phase: _PhaseLog | None = None  # the last recorded tick's
         self._csv_file: IO[str] | None = None
@@ -124,7 +125,9 @@ class Recorder:
 
     def skipped(self, deadlines: int) -> None:
         """The last recorded tick ended ``deadlines`` whole periods late: the schedule skips
-        them (gcs.station), and they are counted against that tick's phase."""
+        them (gcs.station), and they are counted against that tick's phase (a first tick has
+        none: only in the flight's total)."""
+        self.skipped_ticks += deadlines
         if self._phase is not None:
             self._phase.skipped += deadlines
 

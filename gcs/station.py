@@ -49,7 +49,7 @@ from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
 from gcs.sequence import IDLE_RATE_HZ, Config, Sequence
 from gcs.setpoints import CommandKind
-from gcs.vehicle import HANDLED_IDS, CommandBudget, Streams, Vehicle
+from gcs.vehicle import HANDLED_IDS, ORIGIN_FALLBACK_IDS, CommandBudget, Streams, Vehicle
 
 HEARTBEAT_PERIOD_S = 1.0
 QUIETEN_PERIOD_S = 1.0
@@ -171,8 +171,8 @@ class Station:
         self.events: IO[str] | None = None  # every notice and step, as it came
         self.digest = Digest(mission.n)
         self.unknown_messages = 0
+        self.wanted = HANDLED_IDS  # what the links hand on (_want_origin_fallback)
         self._quietened: dict[Addr, float] = {}
-        self.overruns = 0
         self._interrupts = 0
         self._stop = asyncio.Event()
 
@@ -185,8 +185,22 @@ class Station:
         vehicle = self._admit(link, msg.get_srcSystem(), px4.is_autopilot_heartbeat(msg), addr)
         if vehicle is not None:
             self.clock.observe(msg)
+            source = vehicle.origin_source
             vehicle.handle(msg, self.clock.now())
+            if vehicle.origin_source != source:
+                self._want_origin_fallback()
             self._flush_vehicle(vehicle)  # answers (requests on connect) go out at once
+
+    def _want_origin_fallback(self) -> None:
+        """Every link reads GLOBAL_POSITION_INT while a vehicle may still take its origin from
+        it, and counts it unread once none may (gcs.vehicle.ORIGIN_FALLBACK_IDS)."""
+        if any(v.reads_origin_fallback for v in self.fleet.vehicles):
+            self.wanted = HANDLED_IDS
+        else:
+            self.wanted = HANDLED_IDS - ORIGIN_FALLBACK_IDS
+        for link in self.links:
+            if link.wanted != self.wanted:
+                link.want(self.wanted)
 
     def _on_states(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
         """A burst's LOCAL_POSITION_NED and ATTITUDE, decoded compiled: each vehicle admitted
@@ -425,7 +439,7 @@ class Station:
                     self._on_message,
                     signing_key=self.options.signing_key,
                     tlog=self.tlog,
-                    wanted=HANDLED_IDS,
+                    wanted=self.wanted,
                     on_states=self._on_states,
                 )
                 self.links.append(await link.open())
@@ -485,7 +499,7 @@ class Station:
             "rejected_values": {
                 str(v.sysid): dict(v.rejected) for v in self.fleet.vehicles if v.rejected
             },
-            "overruns": self.overruns,
+            "overruns": self.recorder.skipped_ticks,
             "clock_samples_rejected": self.clock.rejected,
         }
 
@@ -518,7 +532,6 @@ class Station:
                 k += 1
                 late = int((self.clock.now() - k * period) // period)
                 if late > 0:
-                    self.overruns += late
                     self.recorder.skipped(late)
                     k += late
 

@@ -491,6 +491,11 @@ class Vehicle:
             self._note("detail", f"local origin from {source}: {origin[0]:.7f}, {origin[1]:.7f}")
         self.origin, self.origin_source = origin, source
 
+    @property
+    def reads_origin_fallback(self) -> bool:
+        """Whether a GLOBAL_POSITION_INT may still set the origin (no better source has)."""
+        return not self._outranked("GLOBAL_POSITION_INT")
+
     def _outranked(self, source: str) -> bool:
         """Whether the origin already comes from a better source than ``source``."""
         have = self.origin_source
@@ -689,3 +694,9 @@ _HANDLERS = {
 }
 # What the station decodes; a link counts and drops the rest unparsed (gcs.mavlink.link).
 HANDLED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in _HANDLERS)
+# Read only while a vehicle may still take its origin from it (Vehicle.reads_origin_fallback;
+# gcs.station narrows its links' wanted set once none may). PX4 streams GLOBAL_POSITION_INT at
+# 50 Hz on its onboard link, and a link whose streams another GCS sets (or a PX4 that ignores
+# SET_MESSAGE_INTERVAL) keeps it there: at 254 vehicles, four of every five messages that went
+# through pymavlink, to be thrown away once the vehicle's home was known.
+ORIGIN_FALLBACK_IDS = frozenset({mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT})

@@ -14,13 +14,14 @@ import asyncio
 import statistics
 import struct
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
 import pytest
 from impairment import Impairment, ImpairmentProxy, port_pairs
 from udp_ports import free_udp_ports
+from waiting import until
 
 HOST = "127.0.0.1"
 HEADER = struct.Struct("!IId")  # stream, sequence number, loop time sent
@@ -85,16 +86,6 @@ async def open_end(port: int = 0, echo: bool = False) -> End:
         lambda: End(echo), local_addr=(HOST, port)
     )
     return end
-
-
-async def until(cond: Callable[[], bool], timeout: float = 10.0, what: str = "") -> None:
-    """Await ``cond`` (checked every ms of the event loop) for at most ``timeout`` s."""
-    try:
-        async with asyncio.timeout(timeout):
-            while not cond():
-                await asyncio.sleep(0.001)
-    except TimeoutError:
-        raise AssertionError(f"timed out waiting for {what}") from None
 
 
 def late(seqs: list[int]) -> int:

@@ -51,6 +51,14 @@ OnStates = Callable[["Link", fastcodec.HotStates, list[Addr]], None]
 MAX_PEERS = 256
 
 
+def _lookup_table(wanted: frozenset[int]) -> np.ndarray:
+    """Wanted or not, by message id (np.isin took 46 us a burst, a lookup 4); the last entry
+    stands for every id above the highest wanted."""
+    table = np.zeros(max(wanted or (0,)) + 2, dtype=np.bool_)
+    table[list(wanted)] = True
+    return table
+
+
 class Link:
     """One connection URL as the station sees it: its :class:`Endpoint`, the carrier moving the
     bytes (UDP socket, TCP connection or server, serial port), the peers' codecs, the callback
@@ -85,10 +93,7 @@ class Link:
         # Message ids handed on (None: all); with ``on_states`` the hot ones go there, decoded
         # compiled, and clean datagrams skip pymavlink for all else (:meth:`received_datagrams`).
         self.wanted = wanted
-        # Wanted or not, by message id, as a lookup table (np.isin took 46 us a burst, this 4);
-        # its last entry stands for every id above the highest wanted.
-        self._wanted_table = np.zeros(max(wanted or (0,)) + 2, dtype=np.bool_)
-        self._wanted_table[list(wanted or ())] = True
+        self._wanted_table = _lookup_table(wanted or frozenset())
         self.on_states = on_states
         self._fast = (
             wanted is not None
@@ -110,6 +115,12 @@ class Link:
         packer.warm_up()
         await self.carrier.open()
         return self
+
+    def want(self, wanted: frozenset[int]) -> None:
+        """The wanted set from now on, of a link opened with one (:meth:`received_datagrams`)."""
+        if self.wanted is None:
+            raise ValueError(f"{self.endpoint.url}: opened without a wanted set, it takes all")
+        self.wanted, self._wanted_table = wanted, _lookup_table(wanted)
 
     @property
     def point_to_point(self) -> bool:

@@ -15,7 +15,6 @@ import os
 import signal
 import socket
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,16 +143,6 @@ def station_for(
         live=False,
     )
     return Station(mission, options, Console(file=io.StringIO(), width=200))
-
-
-async def until(cond: Callable[[], bool], timeout: float, what: str) -> None:
-    """Await ``cond`` (checked every few ms of the event loop) for at most ``timeout`` s."""
-    try:
-        async with asyncio.timeout(timeout):
-            while not cond():
-                await asyncio.sleep(0.005)
-    except TimeoutError:
-        raise AssertionError(f"timed out waiting for {what}") from None
 
 
 def formation_time(station: Station) -> float:

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 from udp_ports import free_udp_ports
+from waiting import until
 
 from gcs.core.mission import load_mission
 from gcs.mavlink import carriers
@@ -20,12 +21,6 @@ from gcs.mavlink.urls import parse_url
 from gcs.station import Options, Station
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-
-
-async def until(condition: object, seconds: float = 5.0) -> None:
-    async with asyncio.timeout(seconds):
-        while not condition():  # type: ignore[operator]
-            await asyncio.sleep(0.001)
 
 
 @pytest.mark.asyncio

@@ -29,10 +29,10 @@ from e2e_harness import (
     mission_of,
     offline_rmse,
     station_for,
-    until,
 )
 from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
+from waiting import until
 
 from gcs.mavlink import px4
 

@@ -28,12 +28,12 @@ from e2e_harness import (
     fly_in_formation,
     formation_time,
     mission_of,
-    until,
 )
 from impairment import Impairment, ImpairmentProxy, port_pairs
 from pymavlink.dialects.v20 import common as mavlink
 from rich.console import Console
 from udp_ports import free_udp_ports
+from waiting import until
 
 from gcs.core.mission import Mission
 from gcs.station import Options, Station

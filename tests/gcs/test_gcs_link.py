@@ -13,6 +13,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
+from waiting import until
 
 from gcs.mavlink import link as link_module
 from gcs.mavlink import px4
@@ -272,7 +273,6 @@ async def test_the_schedule_starts_when_the_station_does_not_when_it_was_built(
     """What happens before the first tick (numba compiling the law on a cold cache took 12.5 s
     at 254 vehicles) is no late tick: the schedule's first deadline is the clock's now, so the
     station neither counts 600 overruns nor skips them against the connect step."""
-    from e2e_harness import until
 
     from gcs.core.mission import load_mission
     from gcs.station import Options, Station
@@ -289,6 +289,78 @@ async def test_the_schedule_starts_when_the_station_does_not_when_it_was_built(
         report = await asyncio.wait_for(flight, 10.0)
     assert report["overruns"] < 50, report["overruns"]  # a loaded machine may skip a few
     assert report["phases"]["connect"]["skipped_ticks"] == report["overruns"]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_global_position_is_read_until_every_vehicle_has_a_better_origin(
+    tmp_path: Path,
+) -> None:
+    """GLOBAL_POSITION_INT only gives a vehicle its origin until HOME_POSITION (or PX4's own
+    origin) has, and PX4 streams it at 50 Hz: the station's links hand it on while any vehicle
+    may still use it, then count it unread, still in the tlog (gcs.vehicle.ORIGIN_FALLBACK_IDS)."""
+    from gcs.core.mission import load_mission
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    port = free_udp_ports(1)
+    url = f"udpin://127.0.0.1:{port}"
+    station = Station(mission, Options(urls=[url], log_dir=tmp_path, live=False))
+    flight = asyncio.create_task(station.run())
+    socks = []
+    for _ in range(mission.n):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))  # each vehicle its own address, as SITL instances
+        socks.append(sock)
+    vehicles = station.fleet.vehicles
+
+    def send(sysids: list[int], *messages: mavlink.MAVLink_message) -> None:
+        for sysid in sysids:
+            for msg in messages:
+                socks[sysid - 1].sendto(raw_packet(msg, sysid), ("127.0.0.1", port))
+
+    def gpi(lat_e7: int) -> mavlink.MAVLink_message:
+        return mavlink.MAVLink_global_position_int_message(
+            0, lat_e7, 85455940, 489000, 0, 0, 0, 0, 0
+        )
+
+    home = mavlink.MAVLink_home_position_message(
+        473977433, 85455938, 489000, 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0
+    )
+    everyone = list(mission.sysids())
+    fallback = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    try:
+        await until(lambda: station.links, 10.0, "the link open")
+        link = station.links[0]
+        lpn = mavlink.MAVLink_local_position_ned_message(0, 10.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+        send(everyone, heartbeat(), lpn, mavlink.MAVLink_attitude_message(0, 0, 0, 0, 0, 0, 0))
+        await until(lambda: all(v.position_at is not None for v in vehicles), 5.0, "states")
+        send(everyone, gpi(473977420))
+        await until(
+            lambda: all(v.origin_source == "GLOBAL_POSITION_INT" for v in vehicles), 5.0, "GPI"
+        )
+        send(everyone[:-1], home)
+        await until(
+            lambda: all(v.origin_source == "HOME_POSITION" for v in vehicles[:-1]), 5.0, "homes"
+        )
+        assert fallback in link.wanted  # the last vehicle still takes its origin from it
+        first = vehicles[-1].origin
+        send(everyone[-1:], gpi(473977520))
+        await until(lambda: vehicles[-1].origin != first, 5.0, "the last vehicle's new origin")
+        send(everyone[-1:], home)
+        await until(lambda: vehicles[-1].origin_source == "HOME_POSITION", 5.0, "its home")
+        assert fallback not in link.wanted
+        ignored = link.ignored
+        send(everyone, gpi(473977620))
+        await until(lambda: link.ignored == ignored + mission.n, 5.0, "GPIs counted unread")
+        assert all(v.origin == pytest.approx((47.3977433, 8.5455938, 489.0)) for v in vehicles)
+    finally:
+        for sock in socks:
+            sock.close()
+        station._stop.set()
+        await asyncio.wait_for(flight, 10.0)
+    kinds = [m.get_type() for m in tlog_messages(tmp_path / "flight.tlog")]
+    assert kinds.count("GLOBAL_POSITION_INT") == 2 * mission.n + 1  # every one kept
 
 
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:

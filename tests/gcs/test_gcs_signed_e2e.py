@@ -27,9 +27,9 @@ from e2e_harness import (
     formation_time,
     mission_of,
     station_for,
-    until,
 )
 from pymavlink.dialects.v20 import common as mav
+from waiting import until
 
 from gcs.mavlink import px4
 from gcs.mavlink.codec import load_signing_key, read_tlog

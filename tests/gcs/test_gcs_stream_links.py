@@ -21,11 +21,12 @@ from typing import Any
 import pytest
 import pytest_asyncio
 import serial
-from e2e_harness import MISSIONS, flight_budget, mission_of, station_for, until
+from e2e_harness import MISSIONS, flight_budget, mission_of, station_for
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 from test_gcs_link import KEY, Inbox, heartbeat, raw_packet
 from udp_ports import free_tcp_port
+from waiting import until
 
 from gcs.mavlink import carriers
 from gcs.mavlink.codec import Tlog

@@ -20,6 +20,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mav
+from waiting import until_changed
 
 from gcs.mavlink.codec import PeerCodec
 
@@ -133,21 +134,7 @@ class GroundStation(asyncio.DatagramProtocol):
 
     async def until(self, cond: Callable[[], Any], timeout: float, what: str = "") -> Any:
         """Await ``cond()`` truthy, re-checked on every datagram; fail after ``timeout`` s."""
-
-        async def wait() -> Any:
-            while True:
-                value = cond()
-                if value:
-                    return value
-                self._changed.clear()
-                await self._changed.wait()
-
-        try:
-            return await asyncio.wait_for(wait(), timeout)
-        except TimeoutError:
-            raise AssertionError(
-                f"timed out after {timeout} s waiting for {what or cond}"
-            ) from None
+        return await until_changed(cond, self._changed, timeout, what)
 
     async def until_time(self, t: float, speed: float, what: str = "") -> None:
         """Await emulator time ``t`` (wall timeout from the speed plus slack)."""

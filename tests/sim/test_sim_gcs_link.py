@@ -26,6 +26,7 @@ from emulator_harness import ROOT, Emulator, open_gcs
 from pymavlink.dialects.v20 import common as mav
 from rich.console import Console
 from udp_ports import free_udp_ports
+from waiting import until_changed
 
 from gcs.core.mission import load_mission
 from gcs.mavlink import px4
@@ -97,17 +98,7 @@ class Listener(asyncio.DatagramProtocol):
 
     async def until(self, cond: Callable[[], Any], timeout: float, what: str) -> Any:
         """Await ``cond()`` truthy, re-checked on every datagram; fail after ``timeout`` s."""
-
-        async def wait() -> Any:
-            while not (value := cond()):
-                self._changed.clear()
-                await self._changed.wait()
-            return value
-
-        try:
-            return await asyncio.wait_for(wait(), timeout)
-        except TimeoutError:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
+        return await until_changed(cond, self._changed, timeout, what)
 
 
 async def listen(sock: socket.socket) -> Listener:
