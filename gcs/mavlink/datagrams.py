@@ -16,6 +16,12 @@ iteration per datagram was a fifth of the station's CPU. The socket is watched w
 states). A loop without readiness callbacks (the Windows proactor) gets the
 ``sock_recvfrom`` reader instead.
 
+A socket that has had a burst (a read of :data:`BURST` datagrams or more) reads with
+``recvmmsg`` from then on (:mod:`gcs.mavlink.recvmmsg`: 64 datagrams per system call, the same
+datagrams and addresses; Linux, IPv4), where one ``recvfrom`` per datagram was a third
+of the station's CPU at 254 vehicles; a socket that gets a datagram at a time (a vehicle's own
+port) keeps ``recvfrom`` and no buffers.
+
 The station may *pace* a socket (:meth:`DatagramSocket.pace`): no readiness callback at all,
 every datagram read at the start of each control tick (:meth:`DatagramSocket.read_now`). A state
 is only used at the next tick, so none is used later; each wake-up of a Python process costs
@@ -31,12 +37,16 @@ import asyncio
 import socket
 from collections.abc import Callable
 
+from gcs.mavlink import recvmmsg
+
 Addr = tuple[str, int]
 OnDatagram = Callable[[bytes, Addr], None]
 OnBatch = Callable[[list[tuple[bytes, Addr]]], None]
 # Datagrams taken in one wake-up before the reader lets other tasks run (the control tick).
 BATCH = 512
 MAX_DATAGRAM = 65535
+# Datagrams in one read that make a socket read with recvmmsg from then on.
+BURST = 8
 # Receive buffer asked of the kernel (it caps the request at net.core.rmem_max): Linux's default
 # (208 KiB) holds about 256 small datagrams, half of one 20 ms burst from 254 vehicles.
 RECEIVE_BUFFER = 4 << 20
@@ -66,6 +76,7 @@ class DatagramSocket:
         self._reader: asyncio.Task[None] | None = None  # without add_reader (proactor)
         self._loop: asyncio.AbstractEventLoop | None = None  # watching the socket (add_reader)
         self.paced = False  # read by its owner (read_now), not on readiness
+        self.bursts: recvmmsg.BurstReader | None = None  # after a burst (Linux, IPv4)
 
     @classmethod
     async def open(
@@ -173,6 +184,8 @@ class DatagramSocket:
         self, sock: socket.socket, batch: list[tuple[bytes, Addr]]
     ) -> list[tuple[bytes, Addr]]:
         """``batch`` and what the socket holds, without waiting, up to BATCH datagrams."""
+        if self.bursts is not None:
+            return self._drain_bursts(batch)
         recvfrom = sock.recvfrom
         while len(batch) < BATCH:
             try:
@@ -183,6 +196,22 @@ class DatagramSocket:
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
                 continue
             batch.append((data, (addr[0], addr[1])))
+        if len(batch) >= BURST and recvmmsg.available(sock):
+            self.bursts = recvmmsg.BurstReader(sock)
+        return batch
+
+    def _drain_bursts(self, batch: list[tuple[bytes, Addr]]) -> list[tuple[bytes, Addr]]:
+        """:meth:`_drain` by recvmmsg: the same datagrams, many per system call."""
+        assert self.bursts is not None
+        while len(batch) < BATCH:
+            try:
+                got = self.bursts.read(BATCH - len(batch))
+            except (ConnectionRefusedError, ConnectionResetError):
+                self.errors += 1  # ICMP port unreachable for an earlier send (Linux)
+                continue
+            if not got:
+                break
+            batch += got
         return batch
 
     def _deliver(self, batch: list[tuple[bytes, Addr]]) -> None:
@@ -232,6 +261,7 @@ class DatagramSocket:
 
     def close(self) -> None:
         sock, self.sock = self.sock, None
+        self.bursts = None  # its buffers go with it
         reader, self._reader = self._reader, None
         loop, self._loop = self._loop, None
         if sock is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import random
 import socket
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from waiting import until
 
 from gcs.core.mission import load_mission
 from gcs.mavlink import carriers
-from gcs.mavlink.datagrams import DatagramSocket
+from gcs.mavlink.datagrams import BURST, DatagramSocket
 from gcs.mavlink.link import Link
 from gcs.mavlink.urls import parse_url
 from gcs.station import Options, Station
@@ -144,6 +145,60 @@ async def test_a_paced_socket_is_read_only_when_told_then_on_arrival_again() -> 
     finally:
         tx.close()
         rx.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_after_a_burst_a_socket_reads_the_same_datagrams_many_per_system_call() -> None:
+    """gcs.mavlink.recvmmsg: a socket that had a burst reads with recvmmsg from then on, and
+    gets what recvfrom would have, datagram for datagram: every size from empty to the largest
+    UDP datagram, each with its sender's address, in order, and an ICMP error counted on the
+    way; a socket that gets one datagram at a time keeps recvfrom."""
+    got: list[tuple[bytes, tuple[str, int]]] = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        peer = probe.getsockname()  # free again: nobody listens there yet
+    rx = await DatagramSocket.open(lambda d, a: got.append((d, a)), remote=peer)
+    single = await DatagramSocket.open(lambda d, a: got.append((d, a)), local=("127.0.0.1", 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.pace(True)
+        tx.bind(peer)  # a connected socket hears its remote only
+        rng = random.Random(7)
+        sent: list[bytes] = []
+
+        def burst(sizes: list[int]) -> None:
+            for size in sizes:
+                sent.append(rng.randbytes(size))
+                tx.sendto(sent[-1], ("127.0.0.1", rx.port))
+
+        burst([4] * BURST)  # by recvfrom, the last read so
+        await barrier(tx)
+        assert rx.bursts is None and rx.read_now() == BURST
+        assert rx.bursts is not None
+        burst([rng.randrange(0, 1500) for _ in range(100)] + [0, 1, 280])
+        await barrier(tx)
+        assert rx.read_now() == 103
+        burst([65507])  # the largest UDP datagram over IPv4: nothing is cut
+        await barrier(tx)
+        assert rx.read_now() == 1
+        tx.close()
+        assert rx.send(b"x")  # to nobody now: an ICMP error waits on rx
+        await until(lambda: rx.read_now() == 0 and rx.errors == 1)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        tx.bind(peer)
+        burst([8] * 20)
+        await barrier(tx)
+        assert rx.read_now() == 20
+        assert [d for d, _ in got] == sent and {a for _, a in got} == {peer}
+        for k in range(2 * BURST):  # one at a time: each read on its own wake-up
+            tx.sendto(b"one", ("127.0.0.1", single.port))
+            await until(lambda k=k: len(got) == len(sent) + k + 1)
+        assert single.bursts is None
+    finally:
+        tx.close()
+        rx.close()
+        single.close()
 
 
 @pytest.mark.asyncio
