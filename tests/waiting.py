@@ -1,10 +1,10 @@
-"""Awaiting a condition instead of sleeping (a test that sleeps to synchronise is a race): every
-test's one way to wait, imported as ``udp_ports`` is (this folder is on sys.path)."""
+"""Awaiting a condition instead of sleeping (a test that sleeps to synchronise is a race): the
+tests' one way to wait, imported like ``udp_ports`` (this folder is on sys.path)."""
 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 # How often a polled condition is checked: cheap for a flight in the same event loop.
@@ -38,7 +38,7 @@ async def _polled(cond: Callable[[], Any]) -> Any:
     return value
 
 
-async def _within(waiting: Any, timeout: float, what: str) -> Any:
+async def _within(waiting: Awaitable[Any], timeout: float, what: str) -> Any:
     try:
         async with asyncio.timeout(timeout):
             return await waiting
