@@ -1,9 +1,11 @@
 """The ground station's 50 Hz loop, PX4's default and minimal stream sets, beside MAVSDK's.
 
 ``python -m bench gcs [--sizes 8 64 254] [--streams px4 minimal] [--seconds 5] [--json FILE]
-[--no-mavsdk] [--state-rate 50]`` (or ``python bench/gcs.py ...``). ``--state-rate HZ``: the
-vehicles send LOCAL_POSITION_NED and ATTITUDE at that rate, and the station asks for it, as
-``gcs fly --state-rate`` does (default 50; 100 halves how long a state waits for its tick).
+[--no-mavsdk] [--state-rate 50] [--recvfrom]`` (or ``python bench/gcs.py ...``).
+``--state-rate HZ``: the vehicles send LOCAL_POSITION_NED and ATTITUDE at that rate, and the
+station asks for it, as ``gcs fly --state-rate`` does (default 50; 100 halves how long a state
+waits for its tick). ``--recvfrom``: the station's socket reads one datagram a system call, as
+before gcs.mavlink.recvmmsg (run with and without it to compare the two).
 
 MAVLink system ids are 1..255 and 255 is this GCS, so 254 vehicles stand in for "256".
 
@@ -96,7 +98,7 @@ sys.path.insert(0, str(ROOT))
 from gcs.clock import WallClock  # noqa: E402
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
-from gcs.mavlink import packer, px4  # noqa: E402
+from gcs.mavlink import datagrams, packer, px4  # noqa: E402
 from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
 from gcs.mavlink.datagrams import BATCH  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
@@ -714,10 +716,17 @@ def main() -> None:
         help="LOCAL_POSITION_NED and ATTITUDE rate (gcs fly --state-rate): the control rate "
         "times 1, 2, 4, 5 or 10",
     )
+    parser.add_argument(
+        "--recvfrom",
+        action="store_true",
+        help="the station reads one recvfrom a datagram, never recvmmsg (to compare the two)",
+    )
     parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     STATE_RATE_HZ = args.state_rate
+    if args.recvfrom:
+        datagrams.BURST = sys.maxsize  # no read is ever a burst
     step = SLOTS * RATE_HZ / STATE_RATE_HZ
     if not (step >= 1 and step == round(step)):
         parser.error(f"--state-rate: {RATE_HZ:g} Hz times 1, 2, 4, 5 or 10 (the emitter's slots)")
