@@ -419,7 +419,7 @@ class Vehicle:
             self._set_origin(_origin_from(home, local), "HOME_POSITION")
 
     def _on_global_position(self, msg: Message, now: float) -> None:
-        if self.position_at is None or self._outranked("GLOBAL_POSITION_INT"):
+        if self.position_at is None or not self.reads_origin_fallback:
             return  # before the geodesy: PX4 streams this at 50 Hz by default
         here = self._geodetic("GLOBAL_POSITION_INT", msg.lat, msg.lon, msg.alt)
         if here is not None:

@@ -15,9 +15,9 @@ transparent huge pages (512 slots were 32 MiB, measured); the system call's own 
 beside the kernel's work per datagram, so 64 a call lose little. An ICMP error pending on
 the socket (a send to a port nobody listens on) raises ConnectionRefusedError, as recvfrom does.
 
-Linux and IPv4 only (:func:`available`); elsewhere the recvfrom loop stays. The layouts are
-glibc's on 64-bit Linux (``struct mmsghdr``: a 56-byte ``struct msghdr`` then ``msg_len``),
-checked against ctypes' own structures at import.
+Linux and IPv4 only (:func:`available`); elsewhere the recvfrom loop stays. The layout is
+64-bit little-endian Linux's (``struct mmsghdr``: a 56-byte ``struct msghdr`` then
+``msg_len``; glibc's and musl's agree there), so other hosts keep recvfrom too.
 """
 
 from __future__ import annotations
@@ -39,40 +39,23 @@ PER_CALL = 64  # datagrams per recvmmsg: SLOT * PER_CALL bytes of buffers, 4 MiB
 MAX_ADDRESSES = 4096  # address tuples cached; a flood from more ports starts the cache afresh
 
 # struct mmsghdr on 64-bit Linux: struct msghdr (name, namelen, iov, iovlen, control,
-# controllen, flags) then the datagram's length.
-_MSG_LEN_OFFSET = 56
+# controllen, flags; the last three stay zero) then the datagram's length.
 _HEADER = np.dtype(
     {
         "names": ["name", "namelen", "iov", "iovlen", "msg_len"],
         "formats": ["<u8", "<u4", "<u8", "<u8", "<u4"],
-        "offsets": [0, 8, 16, 24, _MSG_LEN_OFFSET],
+        "offsets": [0, 8, 16, 24, 56],
         "itemsize": 64,
     }
 )
 _SOCKADDR_IN = 16  # sizeof(struct sockaddr_in)
 
 
-class _MsgHdr(ctypes.Structure):
-    _fields_ = [
-        ("name", ctypes.c_void_p),
-        ("namelen", ctypes.c_uint32),
-        ("iov", ctypes.c_void_p),
-        ("iovlen", ctypes.c_size_t),
-        ("control", ctypes.c_void_p),
-        ("controllen", ctypes.c_size_t),
-        ("flags", ctypes.c_int),
-    ]
-
-
-class _MMsgHdr(ctypes.Structure):
-    _fields_ = [("hdr", _MsgHdr), ("msg_len", ctypes.c_uint)]
-
-
 def _libc_recvmmsg() -> Callable[..., int] | None:
-    """libc's recvmmsg, if this is a 64-bit Linux whose layouts are :data:`_HEADER`'s."""
-    if not sys.platform.startswith("linux") or ctypes.sizeof(_MMsgHdr) != _HEADER.itemsize:
+    """libc's recvmmsg, on a 64-bit little-endian Linux (the layout of :data:`_HEADER`)."""
+    if not sys.platform.startswith("linux") or ctypes.sizeof(ctypes.c_void_p) != 8:
         return None
-    if _MMsgHdr.msg_len.offset != _MSG_LEN_OFFSET:
+    if sys.byteorder != "little":
         return None
     try:
         call = ctypes.CDLL(None, use_errno=True).recvmmsg
@@ -97,7 +80,7 @@ class BurstReader:
     def __init__(self, sock: socket.socket) -> None:
         assert available(sock), "recvmmsg needs Linux and an IPv4 socket"
         self.fd = sock.fileno()
-        self.batch = batch = PER_CALL
+        batch = PER_CALL
         self._data = np.zeros(batch * SLOT, dtype=np.uint8)  # calloc: pages resident on use
         self._view = memoryview(self._data)  # type: ignore[arg-type]
         self._names = np.zeros((batch, _SOCKADDR_IN), dtype=np.uint8)
@@ -107,9 +90,13 @@ class BurstReader:
         self._iov[:, 0] = self._data.ctypes.data + np.arange(batch, dtype=np.uint64) * SLOT
         self._iov[:, 1] = SLOT
         self._headers = np.zeros(batch, dtype=_HEADER)
-        self._headers["name"] = self._names.ctypes.data + np.arange(batch, dtype=np.uint64) * 16
+        self._headers["name"] = (
+            self._names.ctypes.data + np.arange(batch, dtype=np.uint64) * _SOCKADDR_IN
+        )
         self._headers["namelen"] = _SOCKADDR_IN
-        self._headers["iov"] = self._iov.ctypes.data + np.arange(batch, dtype=np.uint64) * 16
+        self._headers["iov"] = (
+            self._iov.ctypes.data + np.arange(batch, dtype=np.uint64) * self._iov.strides[0]
+        )
         self._headers["iovlen"] = 1
         self._addresses: dict[int, Addr] = {}
 
@@ -119,7 +106,7 @@ class BurstReader:
         OSError for any other failure, as recvfrom raises them."""
         assert _recvmmsg is not None
         n = _recvmmsg(
-            self.fd, self._headers.ctypes.data, min(limit, self.batch), socket.MSG_DONTWAIT, None
+            self.fd, self._headers.ctypes.data, min(limit, PER_CALL), socket.MSG_DONTWAIT, None
         )
         if n < 0:
             code = ctypes.get_errno()
