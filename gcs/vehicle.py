@@ -87,7 +87,9 @@ class CommandBudget:
     refills it (gcs.sequence): 254 vehicles' connection is 6,350 commands, whose encoding and
     ACKs through pymavlink held every tick of that second past its deadline when they all went
     out as each vehicle's heartbeat came in. A command held back waits in its vehicle's queue,
-    as for the command window, and its timeout starts when it is sent."""
+    as for the command window, and its timeout starts when it is sent. A retry takes a place
+    too: a fleet that lost its link for a second (every command unanswered) retries as it
+    first sent, a budget a tick."""
 
     per_tick: int
     left: int = 0
@@ -623,6 +625,8 @@ class Vehicle:
                     "warning", f"{pending.label}: no COMMAND_ACK after {pending.attempts} tries"
                 )
                 continue
+            if self.command_budget is not None and not self.command_budget.take():
+                continue  # overdue still: retried at the first tick whose budget has room
             pending.attempts += 1
             pending.sent_at = now
             # MAVLink's command protocol: a retry repeats the command with confirmation + 1.

@@ -99,6 +99,31 @@ def test_the_fleet_s_command_budget_holds_commands_back_to_the_next_ticks() -> N
     assert last.attempts == 1 and last.sent_at == pytest.approx(0.04)  # sent at tick 2
 
 
+def test_retries_take_their_place_in_the_fleet_s_command_budget() -> None:
+    """Every command of two vehicles unanswered past its timeout: the retries go out as the
+    first sends did, at most the budget's 10 a tick, each retried once, none lost."""
+    budget = CommandBudget(10)
+    a, b = Vehicle(1, 0, command_budget=budget), Vehicle(2, 1, command_budget=budget)
+    for k in range(4):  # the 30 connection commands sent, 10 a tick
+        budget.refill()
+        for v in (a, b):
+            if k == 0:
+                v.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), 0.02 * k)
+            v.poll(0.02 * k)
+            v.drain()
+    assert all(p.sent_at is not None for v in (a, b) for p in v._pending)
+    retried: list[int] = []
+    for k in range(6):
+        now = 2.0 + 0.02 * k  # past every command's 1 s timeout, heard nothing
+        budget.refill()
+        for v in (a, b):
+            v.heard(now)
+            v.poll(now)
+        retried.append(sum(m.get_type() == "COMMAND_LONG" for v in (a, b) for m in v.drain()[0]))
+    assert retried == [10, 10, 10, 0, 0, 0]
+    assert sorted(p.attempts for v in (a, b) for p in v._pending) == [2] * 30
+
+
 def test_decodes_state_and_ignores_other_components_heartbeats() -> None:
     v = Vehicle(1, 0)
     v.handle(heartbeat(px4.Px4Mode.OFFBOARD, 0x91, 4), 1.0)
