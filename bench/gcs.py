@@ -99,6 +99,7 @@ from gcs.clock import WallClock  # noqa: E402
 from gcs.core.formation import Formation  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.mavlink import datagrams, packer, px4  # noqa: E402
+from gcs.mavlink.burst import Burst  # noqa: E402
 from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
 from gcs.mavlink.datagrams import BATCH  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
@@ -327,6 +328,12 @@ def bench_station(n: int, urls: list[str] | None = None, log_dir: Path | None = 
     )
 
 
+def gathered(datagrams: list[tuple[bytes, Addr]]) -> Burst:
+    """The burst of ``datagrams`` as a socket's recvmmsg reader hands it on: joined."""
+    burst = Burst.of(datagrams)
+    return Burst(burst.data, burst.ends, burst.addrs)
+
+
 def tick_cost(n: int, streams: str) -> dict[str, float]:
     """Median microseconds per tick over one cycle: one period's datagrams through the station's
     receive path (its link and callbacks, gcs.station.Station), and its control tick with the
@@ -346,9 +353,10 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
     for k in range(CYCLE_TICKS + 5):
         clock.t = now = k / RATE_HZ
         # The period's datagrams as the paced station reads them at its tick: in batches of
-        # up to datagrams.BATCH.
+        # up to datagrams.BATCH, end to end as recvmmsg's reader gathers them (its copy is
+        # the reader's CPU, in the flight's cpu_pct, not here).
         period = [(data, EMITTER_ADDR) for slot in ticks[k % CYCLE_TICKS] for data in slot]
-        bursts = [period[i : i + BATCH] for i in range(0, len(period), BATCH)]
+        bursts = [gathered(period[i : i + BATCH]) for i in range(0, len(period), BATCH)]
         t0 = time.perf_counter()
         for burst in bursts:
             everything.received_datagrams(burst)

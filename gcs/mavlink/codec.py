@@ -28,8 +28,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, TypeAlias
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs.mavlink.burst import readonly, spans
 from gcs.mavlink.urls import LinkError
 
 Addr: TypeAlias = tuple[str, int]
@@ -133,6 +135,13 @@ class Tlog:
         stamp = struct.pack(">Q", int(time.time() * 1e6))
         self._file.write(b"".join(stamp + packet for packet in packets))
         self.packets += len(packets)
+
+    def write_spans(self, data: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> None:
+        """The packets ``data[starts[k]:][:lengths[k]]`` (a burst's frames where the socket
+        read them), as :meth:`write_all` writes them, gathered in one compiled copy."""
+        stamp = np.frombuffer(struct.pack(">Q", int(time.time() * 1e6)), dtype=np.uint8)
+        self._file.write(spans(readonly(data), starts, lengths, stamp).data)
+        self.packets += len(lengths)
 
     def close(self) -> None:
         self._file.close()

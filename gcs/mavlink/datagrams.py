@@ -14,7 +14,8 @@ iteration per datagram was a fifth of the station's CPU. The socket is watched w
 ``loop.sock_recvfrom`` re-registered the descriptor and woke a task for every burst (about
 40 us each, most of the station's CPU at 8 vehicles, whose bursts are one vehicle's two
 states). A loop without readiness callbacks (the Windows proactor) gets the
-``sock_recvfrom`` reader instead.
+``sock_recvfrom`` reader instead. A batch goes to ``on_batch`` as one
+:class:`gcs.mavlink.burst.Burst`: its datagrams end to end in one array, read where they lie.
 
 A socket that has had a burst (a read of :data:`BURST` datagrams or more) reads with
 ``recvmmsg`` from then on (:mod:`gcs.mavlink.recvmmsg`: 64 datagrams per system call, the same
@@ -38,10 +39,10 @@ import socket
 from collections.abc import Callable
 
 from gcs.mavlink import recvmmsg
+from gcs.mavlink.burst import Addr, Burst
 
-Addr = tuple[str, int]
 OnDatagram = Callable[[bytes, Addr], None]
-OnBatch = Callable[[list[tuple[bytes, Addr]]], None]
+OnBatch = Callable[[Burst], None]
 # Datagrams taken in one wake-up before the reader lets other tasks run (the control tick).
 BATCH = 512
 MAX_DATAGRAM = 65535
@@ -57,7 +58,8 @@ DATAGRAM_FOOTPRINT = 832
 
 class DatagramSocket:
     """One UDP socket: ``on_datagram(data, (host, port))`` for every datagram it receives, or
-    ``on_batch([(data, (host, port)), ...])`` once per wake-up with every datagram it read."""
+    ``on_batch(burst)`` once per wake-up with every datagram it read (a
+    :class:`gcs.mavlink.burst.Burst`)."""
 
     def __init__(
         self,
@@ -106,6 +108,8 @@ class DatagramSocket:
         except OSError:
             sock.close()
             raise
+        if recvmmsg.available(sock):  # compiled now, not at the first burst, mid-flight
+            Burst.warm_up()
         self = cls(sock, on_datagram, remote is not None, on_batch)
         try:
             loop.add_reader(sock.fileno(), self._readable, sock)
@@ -142,12 +146,12 @@ class DatagramSocket:
         many datagrams (for the owner's check that a period's worth fits the kernel's buffer)."""
         count = 0
         while self.sock is not None:
-            batch = self._drain(self.sock, [])
-            if not batch:
+            burst = self._drain(self.sock, [])
+            if not burst:
                 break
-            count += len(batch)
+            count += len(burst)
             self.wakeups += 1
-            self._deliver(batch)
+            self._deliver(burst)
         return count
 
     @property
@@ -161,10 +165,10 @@ class DatagramSocket:
     def _readable(self, sock: socket.socket) -> None:
         """The socket holds datagrams: up to BATCH of them, then the loop's other callbacks
         (the control tick) run before the next wake-up takes the rest."""
-        batch = self._drain(sock, [])
-        if batch:
+        burst = self._drain(sock, [])
+        if burst:
             self.wakeups += 1
-            self._deliver(batch)
+            self._deliver(burst)
 
     async def _read(self, sock: socket.socket) -> None:
         loop = asyncio.get_running_loop()
@@ -175,18 +179,16 @@ class DatagramSocket:
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux, Windows)
                 continue
             self.wakeups += 1
-            batch = self._drain(sock, [(data, (addr[0], addr[1]))])
-            self._deliver(batch)
-            if len(batch) == BATCH:
+            burst = self._drain(sock, [(data, (addr[0], addr[1]))])
+            self._deliver(burst)
+            if len(burst) == BATCH:
                 await asyncio.sleep(0)  # a full batch: let the control tick run first
 
-    def _drain(
-        self, sock: socket.socket, batch: list[tuple[bytes, Addr]]
-    ) -> list[tuple[bytes, Addr]]:
-        """``batch`` and what the socket holds, without waiting, up to BATCH datagrams."""
+    def _drain(self, sock: socket.socket, first: list[tuple[bytes, Addr]]) -> Burst:
+        """``first`` and what the socket holds, without waiting, up to BATCH datagrams."""
         if self.bursts is not None:
-            return self._drain_bursts(batch)
-        recvfrom = sock.recvfrom
+            return self._drain_bursts(first)
+        batch, recvfrom = first, sock.recvfrom
         while len(batch) < BATCH:
             try:
                 data, addr = recvfrom(MAX_DATAGRAM)
@@ -198,28 +200,30 @@ class DatagramSocket:
             batch.append((data, (addr[0], addr[1])))
         if len(batch) >= BURST and recvmmsg.available(sock):
             self.bursts = recvmmsg.BurstReader(sock)
-        return batch
+        return Burst.of(batch)
 
-    def _drain_bursts(self, batch: list[tuple[bytes, Addr]]) -> list[tuple[bytes, Addr]]:
+    def _drain_bursts(self, first: list[tuple[bytes, Addr]]) -> Burst:
         """:meth:`_drain` by recvmmsg: the same datagrams, many per system call."""
         assert self.bursts is not None
-        while len(batch) < BATCH:
+        parts, count = ([Burst.of(first)] if first else []), len(first)
+        while count < BATCH:
             try:
-                got = self.bursts.read(BATCH - len(batch))
+                got = self.bursts.read(BATCH - count)
             except (ConnectionRefusedError, ConnectionResetError):
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux)
                 continue
-            if not got:
+            if got is None:
                 break
-            batch += got
-        return batch
+            parts.append(got)
+            count += len(got)
+        return Burst.joined(parts)
 
-    def _deliver(self, batch: list[tuple[bytes, Addr]]) -> None:
-        self.datagrams += len(batch)
+    def _deliver(self, burst: Burst) -> None:
+        self.datagrams += len(burst)
         if self.on_batch is not None:
-            self._guarded(self.on_batch, batch)  # a bug loses the rest of its burst
+            self._guarded(self.on_batch, burst)  # a bug loses the rest of its burst
             return
-        for data, addr in batch:
+        for data, addr in burst:
             if self.sock is None or self.on_datagram is None:
                 return  # closed by the handler
             self._guarded(self.on_datagram, data, addr)

@@ -37,6 +37,7 @@ API::
     frames = split(data)            # Frames: rows (8, chunks) int64, one column per chunk
     hot = hot_states(data, frames)  # HotStates: ids (k, 4) int64, values (k, 8) float64
     frames, hot = decode(data)      # both in one compiled call (the cheapest per datagram)
+    found = decode_datagrams(data, ends)  # a burst of datagrams end to end, in one call
     rows = payloads(data, frames, chunks, msgid)  # any message's fields, one row per frame
 
 :func:`payloads` reads the frames of one message straight into a numpy structured array laid
@@ -60,7 +61,6 @@ from __future__ import annotations
 import functools
 import re
 import sys
-from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -375,13 +375,18 @@ class Datagrams(NamedTuple):
     hot: HotStates
 
 
-def decode_datagrams(datagrams: Sequence[bytes]) -> tuple[bytes, Datagrams]:
-    """(the datagrams joined, their :class:`Datagrams`): each one split as :func:`decode` would
-    split it alone (a frame never spans two), the whole burst in one compiled call."""
-    joined = b"".join(datagrams)
-    ends = np.cumsum(np.fromiter(map(len, datagrams), dtype=np.int64, count=len(datagrams)))
-    rows, clean, index, values = _decode_datagrams(_as_array(joined), ends, CRC_EXTRA)
-    return joined, Datagrams(Frames(rows[:8]), rows[8], clean, HotStates(index, values))
+def decode_datagrams(data: np.ndarray, ends: np.ndarray) -> Datagrams:
+    """The :class:`Datagrams` of datagram ``d`` being ``data[ends[d - 1]:ends[d]]`` (uint8, end
+    to end as a socket read them: gcs.mavlink.burst.Burst): each one split as :func:`decode`
+    would split it alone (a frame never spans two), the whole burst in one compiled call;
+    offsets are into ``data``."""
+    rows, clean, index, values = _decode_datagrams(_as_array(data), ends, CRC_EXTRA)
+    return Datagrams(Frames(rows[:8]), rows[8], clean, HotStates(index, values))
+
+
+def warm_up() -> None:
+    """Compile :func:`decode_datagrams` now (seconds on a cold cache), not on a vehicle's time."""
+    decode_datagrams(np.zeros(0, dtype=np.uint8), np.zeros(1, dtype=np.int64))
 
 
 _STRUCT_TO_NUMPY = {
@@ -411,14 +416,16 @@ def payload_dtype(msgid: int) -> np.dtype:
     return dtype
 
 
-def payloads(data: bytes, frames: Frames, chunks: np.ndarray, msgid: int) -> np.ndarray:
+def payloads(
+    data: bytes | np.ndarray, frames: Frames, chunks: np.ndarray, msgid: int
+) -> np.ndarray:
     """The fields of the :data:`OK` frames ``chunks`` of ``frames`` (:func:`split` of ``data``),
     all of message ``msgid``: one row of :func:`payload_dtype` per frame, each payload
     zero-padded to its full length (MAVLink 2 trims trailing zeros), as pymavlink reads it.
     Values are the wire's, bit for bit; the caller checks what it needs (status, signing)."""
     dtype = payload_dtype(msgid)
     width = dtype.itemsize
-    buf = np.frombuffer(data + bytes(width), dtype=np.uint8)  # the padding: no read past the end
+    buf = np.concatenate([_as_array(data), np.zeros(width, dtype=np.uint8)])  # no read past it
     offset, length = frames.offset[chunks], frames.length[chunks]
     v2 = buf[offset] == _MAGIC_V2
     first = offset + np.where(v2, 10, 6)

@@ -25,6 +25,7 @@ from collections.abc import Callable
 import numpy as np
 
 from gcs.mavlink import fastcodec, packer
+from gcs.mavlink.burst import Burst
 from gcs.mavlink.carriers import CARRIERS
 from gcs.mavlink.codec import (
     GCS_COMPONENT_ID,
@@ -110,8 +111,8 @@ class Link:
         """Bind, connect or open the carrier; :class:`LinkError` if what the URL names cannot be
         used (busy port, unknown host, missing device). A TCP client that is refused keeps
         trying in the background."""
-        if self._fast:  # compiled now (seconds on a cold cache), not on a vehicle's time
-            fastcodec.decode_datagrams([b""])
+        if self._fast:
+            fastcodec.warm_up()
         packer.warm_up()
         await self.carrier.open()
         return self
@@ -155,30 +156,30 @@ class Link:
     def received_bytes(self, data: bytes, addr: Addr) -> None:
         """What the carrier read from ``addr``: decode, count, hand every message on."""
         if self._fast:
-            self.received_datagrams([(data, addr)])
+            self.received_datagrams(Burst.of([(data, addr)]))
         else:
             self._hand_on(*self._codec(addr).decode(data), addr, len(data))
 
-    def received_datagrams(self, batch: list[tuple[bytes, Addr]]) -> None:
+    def received_datagrams(self, burst: Burst) -> None:
         """A burst of datagrams the carrier read, in order, as :meth:`received_bytes` takes each.
 
         On a fast link (a wanted set and ``on_states``, no key, datagrams) the burst is split and
-        checked in one compiled call (:func:`gcs.mavlink.fastcodec.decode_datagrams`). In a
-        clean datagram (every frame valid and unsigned: every datagram of a healthy link) the
-        wanted hot states are collected for one ``on_states`` call at the end of the burst,
-        without a message object; the other wanted messages go through pymavlink as they come;
-        the rest nowhere: counted and kept in the tlog. Any other datagram is left to pymavlink
-        whole, so that anything odd is decoded, counted and logged exactly as on a link without
-        this path. (So within one burst a vehicle's states are taken after its other messages,
-        and the tlog has the clean datagrams' frames before the odd datagrams': a burst is one
-        wake-up's worth, a few milliseconds at most.) Per frame, Python runs only for the
+        checked in one compiled call (:func:`gcs.mavlink.fastcodec.decode_datagrams`), where the
+        socket put it. In a clean datagram (every frame valid and unsigned: every datagram of a
+        healthy link) the wanted hot states are collected for one ``on_states`` call at the end
+        of the burst, without a message object; the other wanted messages go through pymavlink
+        as they come; the rest nowhere: counted and kept in the tlog. Any other datagram is left
+        to pymavlink whole, so that anything odd is decoded, counted and logged exactly as on a
+        link without this path. (So within one burst a vehicle's states are taken after its other
+        messages, and the tlog has the clean datagrams' frames before the odd datagrams': a burst
+        is one wake-up's worth, a few milliseconds at most.) Per frame, Python runs only for the
         wanted messages that are not states and for odd datagrams."""
         if not self._fast:
-            for data, addr in batch:
+            for data, addr in burst:
                 self.received_bytes(data, addr)
             return
         assert self.wanted is not None and self.on_states is not None
-        joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
+        found = fastcodec.decode_datagrams(burst.data, burst.ends)
         frames, hot, clean = found.frames, found.hot, found.clean
         ok = clean[found.datagram]  # the frames of clean datagrams
         table = self._wanted_table
@@ -189,9 +190,8 @@ class Link:
         self.received += int(np.count_nonzero(ok & ~slow))
         self.ignored += int(np.count_nonzero(ok & ~listed))
         if self.tlog is not None and ok.any():
-            spans = zip(frames.offset[ok].tolist(), frames.length[ok].tolist(), strict=True)
-            self.tlog.write_all([joined[start : start + n] for start, n in spans])
-        addrs = [addr for _, addr in batch]
+            self.tlog.write_spans(burst.data, frames.offset[ok], frames.length[ok])
+        addrs = burst.addrs
         # Each peer looked up (and kept heard) once a burst.
         peers = dict.fromkeys(itertools.compress(addrs, clean.tolist()))
         codecs = {addr: self._codec(addr) for addr in peers}
@@ -200,12 +200,13 @@ class Link:
         slow_frames = np.flatnonzero(slow)
         odd += zip(found.datagram[slow_frames].tolist(), slow_frames.tolist(), strict=True)
         for d, c in sorted(odd):
-            data, addr = batch[d]
+            addr = addrs[d]
             if c < 0:
+                data = burst[d][0]
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
             else:
                 start, length = int(frames.offset[c]), int(frames.length[c])
-                packet = joined[start : start + length]
+                packet = burst.span(start, start + length)
                 self._hand_on(*codecs[addr].decode(packet), addr, length, logged=True)
         taken = ok[hot.frame] & listed[hot.frame]
         if taken.any():

@@ -8,7 +8,8 @@ station's CPU (py-spy, bench gcs). :class:`BurstReader` takes up to :data:`PER_C
 in one ``recvmmsg`` into buffers allocated once, reads their lengths and source addresses from the
 kernel's headers as numpy columns, and builds each address tuple once per peer (a cache).
 
-What it returns is what the recvfrom loop returns, datagram for datagram: every slot holds
+It returns the datagrams copied end to end into one array (a :class:`gcs.mavlink.burst.Burst`),
+the same bytes and senders as the recvfrom loop's, datagram for datagram: every slot holds
 65,536 bytes, more than a UDP datagram can carry (65,507 over IPv4), so nothing is truncated.
 That is 4 MiB a socket for 64 slots, all of it resident where the kernel backs memory with
 transparent huge pages (512 slots were 32 MiB, measured); the system call's own cost is small
@@ -32,7 +33,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-Addr = tuple[str, int]
+from gcs.mavlink.burst import Addr, Burst, gather
 
 SLOT = 65536  # bytes per datagram: more than UDP carries, so recvmmsg never truncates
 PER_CALL = 64  # datagrams per recvmmsg: SLOT * PER_CALL bytes of buffers, 4 MiB
@@ -82,7 +83,6 @@ class BurstReader:
         self.fd = sock.fileno()
         batch = PER_CALL
         self._data = np.zeros(batch * SLOT, dtype=np.uint8)  # calloc: pages resident on use
-        self._view = memoryview(self._data)  # type: ignore[arg-type]
         self._names = np.zeros((batch, _SOCKADDR_IN), dtype=np.uint8)
         # family, port and address: the first 8 bytes of a sockaddr_in, as one key
         self._keys = self._names.view("<u8")[:, 0]
@@ -100,10 +100,11 @@ class BurstReader:
         self._headers["iovlen"] = 1
         self._addresses: dict[int, Addr] = {}
 
-    def read(self, limit: int) -> list[tuple[bytes, Addr]]:
-        """What the socket holds now, in order, up to ``limit`` (at most PER_CALL) datagrams;
-        [] if nothing. ConnectionRefusedError / ConnectionResetError for a pending ICMP error,
-        OSError for any other failure, as recvfrom raises them."""
+    def read(self, limit: int) -> Burst | None:
+        """What the socket holds now, in order, up to ``limit`` (at most PER_CALL) datagrams,
+        gathered end to end (:func:`gcs.mavlink.burst.gather`, one compiled copy); None if
+        nothing. ConnectionRefusedError / ConnectionResetError for a pending ICMP error, OSError
+        for any other failure, as recvfrom raises them."""
         assert _recvmmsg is not None
         n = _recvmmsg(
             self.fd, self._headers.ctypes.data, min(limit, PER_CALL), socket.MSG_DONTWAIT, None
@@ -111,20 +112,16 @@ class BurstReader:
         if n < 0:
             code = ctypes.get_errno()
             if code in (errno.EAGAIN, errno.EWOULDBLOCK):
-                return []
+                return None
             raise OSError(code, os.strerror(code))  # Connection{Refused,Reset}Error by errno
         headers = self._headers[:n]
-        lengths = headers["msg_len"].tolist()
+        lengths = headers["msg_len"].astype(np.int64)
         headers["namelen"] = _SOCKADDR_IN  # the kernel wrote each one's length there
         addresses, known = self._addresses, self._addresses.get
         if len(addresses) > MAX_ADDRESSES:
             addresses.clear()
         addrs = [known(key) or self._address(key) for key in self._keys[:n].tolist()]
-        view = self._view
-        return [
-            (bytes(view[k * SLOT : k * SLOT + length]), addr)
-            for k, (length, addr) in enumerate(zip(lengths, addrs, strict=True))
-        ]
+        return gather(self._data, SLOT, lengths, addrs)
 
     def _address(self, key: int) -> Addr:
         """(host, port) of a sockaddr_in's first 8 bytes as one little-endian integer."""

@@ -37,6 +37,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.mavlink import fastcodec, px4
+from gcs.mavlink.burst import Burst
 from gcs.mavlink.codec import PeerCodec, signing_rejection
 from gcs.mavlink.datagrams import DatagramSocket
 
@@ -92,7 +93,7 @@ class _Endpoint:
     async def open(self, local: Address) -> None:
         fast = self.link.deliver_setpoints is not None and self.link.signing_key is None
         if fast:  # compiled now (seconds on a cold cache), not while the vehicles fly
-            fastcodec.decode_datagrams([b""])
+            fastcodec.warm_up()
         try:
             if fast:
                 self.socket = await DatagramSocket.open(local=local, on_batch=self.received_batch)
@@ -122,7 +123,7 @@ class _Endpoint:
             elif (index := self.index_of.get(target)) is not None:
                 self.link.deliver(index, msg)
 
-    def received_batch(self, batch: list[tuple[bytes, Address]]) -> None:
+    def received_batch(self, batch: Burst) -> None:
         """A burst of datagrams, in order, as :meth:`received` takes each, but a datagram that
         is one clean SET_POSITION_TARGET_LOCAL_NED (every setpoint of a healthy ground station)
         for one of this socket's vehicles is read without a message object: split, checked and
@@ -131,9 +132,9 @@ class _Endpoint:
         signing key only."""
         deliver = self.link.deliver_setpoints
         assert deliver is not None
-        joined, found = b"", None
+        found = None
         if len(batch) >= FAST_BURST:  # pymavlink is the cheaper for a few (one vehicle's port)
-            joined, found = fastcodec.decode_datagrams([data for data, _ in batch])
+            found = fastcodec.decode_datagrams(batch.data, batch.ends)
         if found is None or not len(found.frames.msgid):
             for data, addr in batch:
                 self.received(data, addr)
@@ -143,7 +144,7 @@ class _Endpoint:
         first = np.searchsorted(found.datagram, np.arange(len(batch)))
         first = np.minimum(first, len(frames.msgid) - 1)
         fast = np.flatnonzero(found.clean & (per_datagram == 1) & (frames.msgid[first] == setpoint))
-        rows = fastcodec.payloads(joined, frames, first[fast], setpoint)
+        rows = fastcodec.payloads(batch.data, frames, first[fast], setpoint)
         targets = rows["target_system"].tolist()
         if len(self.indices) == 1:  # one vehicle: PX4 takes its own id and 0 (MavFace.handle)
             mine = {0: self.indices[0], self.link.sysids[self.indices[0]]: self.indices[0]}
@@ -161,11 +162,11 @@ class _Endpoint:
                 deliver([v for _, v in run], rows[[k for k, _ in run]])
                 run.clear()
 
-        for d, (data, addr) in enumerate(batch):
+        for d, addr in enumerate(batch.addrs):
             taken = vehicle_of.get(d)
             if taken is None:
                 hand_on()
-                self.received(data, addr)
+                self.received(batch[d][0], addr)
                 continue
             self.link.stats["rx"] += 1
             self.remote = addr  # PX4 answers whoever spoke last (no key: every valid datagram)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import io
+import itertools
 import random
 import socket
 from pathlib import Path
@@ -16,6 +17,7 @@ from waiting import until
 
 from gcs.core.mission import load_mission
 from gcs.mavlink import carriers
+from gcs.mavlink.burst import Burst
 from gcs.mavlink.datagrams import BURST, DatagramSocket
 from gcs.mavlink.link import Link
 from gcs.mavlink.urls import parse_url
@@ -153,12 +155,21 @@ async def test_after_a_burst_a_socket_reads_the_same_datagrams_many_per_system_c
     """gcs.mavlink.recvmmsg: a socket that had a burst reads with recvmmsg from then on, and
     gets what recvfrom would have, datagram for datagram: every size from empty to the largest
     UDP datagram, each with its sender's address, in order, and an ICMP error counted on the
-    way; a socket that gets one datagram at a time keeps recvfrom."""
+    way, handed on as bursts whose one array holds those datagrams end to end; a socket that
+    gets one datagram at a time keeps recvfrom."""
     got: list[tuple[bytes, tuple[str, int]]] = []
+
+    def take(burst: Burst) -> None:
+        pairs = list(burst)
+        assert burst.data.tobytes() == b"".join(d for d, _ in pairs)
+        assert burst.ends.tolist() == list(itertools.accumulate(len(d) for d, _ in pairs))
+        assert [burst[d] for d in range(len(burst))] == pairs
+        got.extend(pairs)
+
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         peer = probe.getsockname()  # free again: nobody listens there yet
-    rx = await DatagramSocket.open(lambda d, a: got.append((d, a)), remote=peer)
+    rx = await DatagramSocket.open(remote=peer, on_batch=take)
     single = await DatagramSocket.open(lambda d, a: got.append((d, a)), local=("127.0.0.1", 0))
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 
 from gcs.mavlink import px4
+from gcs.mavlink.burst import Burst
 from gcs.mavlink.codec import PeerCodec
 from gcs.mavlink.px4 import Px4Mode
 from sim.emulator.autopilot import Autopilot, Kinematics
@@ -275,7 +276,7 @@ def test_a_burst_of_setpoints_read_as_rows_acts_as_each_one_decoded() -> None:
     for fast in (False, True):
         fleet, links, endpoint, replies, fast_rows = _burst_fleet(fast)
         if fast:
-            endpoint.received_batch(burst)
+            endpoint.received_batch(Burst.of(burst))
         else:
             for data, addr in burst:
                 endpoint.received(data, addr)
