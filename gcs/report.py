@@ -19,6 +19,7 @@ from typing import IO, Any
 import numpy as np
 from rich.table import Table
 
+from gcs import csvcells
 from gcs.core.metrics import AFTER_S, FINAL_WINDOW_S
 from gcs.fleet import Fleet
 from gcs.sequence import Phase, Tick
@@ -71,10 +72,12 @@ class Recorder:
                 ]
                 cols += [f"active{k}", f"sent{k}"]
             self._csv.writerow(cols)
-        # One tick's vehicle columns in one %-format (C speed: 254 vehicles are 3,000 cells a
-        # tick); "nan" and "inf" become empty cells after it, as _fmt writes them.
-        self._row_format = ",".join(["%.4f"] * 10 + ["%d", "%d"]) if n else ""
-        self._row_format = ",".join([self._row_format] * n)
+            csvcells.warm_up()  # compiled now, not at the first tick
+        # One tick's vehicle columns, 12 numbers a vehicle (3,048 at 254), written by
+        # gcs.csvcells: digit for digit this %-format, which takes over for values too large
+        # for it; NaN and infinities are empty cells, as _fmt writes them.
+        self._decimals = np.tile(np.array([4] * 10 + [0, 0], dtype=np.int64), n)
+        self._row_format = ",".join(f"%.{d}f" for d in self._decimals.tolist())
 
     def record(self, tick: Tick, jitter_ms: float, vehicle_s: float = math.nan) -> None:
         """One control tick: metrics during the formation phase, and a CSV row; ``vehicle_s``,
@@ -115,8 +118,10 @@ class Recorder:
         target = tick.target if tick.target is not None else np.full((3, n), math.nan)
         accel = tick.accel if tick.accel is not None else np.full((3, n), math.nan)
         cells = np.vstack([tick.p, target, err, accel, tick.active, tick.sent]).T
-        vehicles = self._row_format % tuple(cells.ravel().tolist())
-        vehicles = vehicles.replace("-inf", "").replace("inf", "").replace("nan", "")
+        vehicles = csvcells.cells(cells.ravel(), self._decimals)
+        if vehicles is None:
+            vehicles = self._row_format % tuple(cells.ravel().tolist())
+            vehicles = vehicles.replace("-inf", "").replace("inf", "").replace("nan", "")
         head = f"{tick.now:.4f},{tick.phase.value},{_fmt(tick.formation_t)}"
         self._csv_file.write(f"{head},{vehicles}\r\n" if n else f"{head}\r\n")
         if tick.now - self._last_flush >= 1.0:
