@@ -108,6 +108,7 @@ from gcs.mavlink.urls import parse_url  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
 from gcs.station import Options, Station  # noqa: E402
 from gcs.vehicle import Vehicle  # noqa: E402
+from sim.emulator.fleet import FleetOptions, stream_phase  # noqa: E402
 
 RATE_HZ = 50.0
 STREAM_SETS = ("px4", "minimal")
@@ -284,15 +285,23 @@ def vehicle_packets(mission: Mission, streams: str) -> list[dict[str, bytes]]:
 
 def schedule(mission: Mission, streams: str) -> list[list[bytes]]:
     """The datagrams of each emitter slot over one cycle (:data:`CYCLE_TICKS` x :data:`SLOTS`
-    slots): a stream at r Hz goes out on the ticks where floor(k r / 50) steps up."""
+    slots): a stream at r Hz goes out on the ticks where floor((k - s) r / 50) steps up, s the
+    vehicle's start (its tick in the cycle): vehicle i starts its streams when the emulator's
+    vehicle i would (sim.emulator.fleet.stream_phase: PX4 instances launched together start
+    theirs 10-20 ms apart), so the 254 vehicles' 5 Hz SYS_STATUS spread over ten ticks, as
+    they do from PX4, instead of all coming in one."""
     rates = stream_rates(streams)
+    stagger_s = FleetOptions().stream_stagger_s
     slots: list[list[bytes]] = [[] for _ in range(CYCLE_TICKS * SLOTS)]
-    for sysid, packets in zip(mission.sysids(), vehicle_packets(mission, streams), strict=True):
+    vehicles = zip(mission.sysids(), vehicle_packets(mission, streams), strict=True)
+    for i, (sysid, packets) in enumerate(vehicles):
+        start = round(stream_phase(i, stagger_s) * RATE_HZ)
         for k in range(CYCLE_TICKS):
             slot = slots[k * SLOTS + sysid % SLOTS]
             for name, hz in rates.items():
                 slot += [packets[name]] * (
-                    math.floor(k * hz / RATE_HZ) - math.floor((k - 1) * hz / RATE_HZ)
+                    math.floor((k - start) * hz / RATE_HZ)
+                    - math.floor((k - start - 1) * hz / RATE_HZ)
                 )
     return slots
 

@@ -42,7 +42,7 @@ from gcs.digest import Digest, Line
 from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr, Message, Tlog
-from gcs.mavlink.fastcodec import HotStates
+from gcs.mavlink.fastcodec import HEALTH_IDS, HotStates
 from gcs.mavlink.link import Link
 from gcs.mavlink.packer import Batch
 from gcs.mavlink.urls import parse_url
@@ -203,9 +203,10 @@ class Station:
                 link.want(self.wanted)
 
     def _on_states(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
-        """A burst's LOCAL_POSITION_NED and ATTITUDE, decoded compiled: each vehicle admitted
-        once for its path (every dropped state counted, as one by one), the vehicle clock fed
-        every sample, and the states taken by the fleet at once (gcs.fleet.Fleet.take_states).
+        """A burst's LOCAL_POSITION_NED and ATTITUDE (and 5 Hz health, :meth:`_on_health`),
+        decoded compiled: each vehicle admitted once for its path (every dropped state counted,
+        as one by one), the vehicle clock fed every sample, and the states taken by the fleet
+        at once (gcs.fleet.Fleet.take_states).
         A (system id, address) whose vehicle is pinned there is looked up in ``_pinned``: one
         C-level map over the burst, where admission was a Python call per vehicle."""
         keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
@@ -217,6 +218,12 @@ class Station:
             if not rows.size:
                 return
             hot, slots = HotStates(hot.ids[rows], hot.values[rows]), slots[rows]
+        health = np.isin(hot.kind, HEALTH_IDS)
+        if health.any():
+            self._on_health(hot.kind[health], hot.values[health], slots[health])
+            if health.all():
+                return
+            hot, slots = HotStates(hot.ids[~health], hot.values[~health]), slots[~health]
         self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
         heard = np.flatnonzero(np.bincount(slots, minlength=self.fleet.n))  # np.unique: 8x as long
@@ -226,6 +233,18 @@ class Station:
         self.fleet.take_states(slots, hot.kind, hot.values, now)
         for vehicle in vehicles:
             if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
+                self._flush_vehicle(vehicle)
+
+    def _on_health(self, kinds: np.ndarray, values: np.ndarray, slots: np.ndarray) -> None:
+        """A burst's SYS_STATUS and EXTENDED_SYS_STATE (admitted, decoded compiled): a few a
+        tick, each to its vehicle's handler in order (gcs.vehicle.Vehicle.take_health)."""
+        now = self.clock.now()
+        rows = zip(slots.tolist(), kinds.tolist(), values.tolist(), strict=True)
+        for slot, kind, fields in rows:
+            self.fleet.vehicle(slot).take_health(kind, fields, now)
+        for slot in dict.fromkeys(slots.tolist()):
+            vehicle = self.fleet.vehicle(slot)
+            if vehicle.has_news():  # a pre-arm check passing or failing
                 self._flush_vehicle(vehicle)
 
     def _admit_states(

@@ -285,6 +285,15 @@ class Vehicle:
         elif msgid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             self._attitude((values[1], values[2], values[3]), now)
 
+    def take_health(self, msgid: int, values: list[float], now: float) -> None:
+        """A SYS_STATUS or EXTENDED_SYS_STATE as :mod:`gcs.mavlink.fastcodec` decoded it (its
+        fields in columns 1-3), taken as :meth:`handle` takes the message."""
+        self.heard(now)
+        if msgid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            self._sensors_health(int(values[3]))
+        elif msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            self._landed(int(values[2]))
+
     def heard(self, now: float) -> None:
         """Anything at all came from it (its link is alive)."""
         self.last_heard = now
@@ -314,15 +323,21 @@ class Vehicle:
             self._note("error", f"left OFFBOARD ({why}); no longer commanded by the GCS")
 
     def _on_sys_status(self, msg: Message, now: float) -> None:
-        ok = bool(msg.onboard_control_sensors_health & px4.SYS_STATUS_PREARM_CHECK)
+        self._sensors_health(msg.onboard_control_sensors_health)
+
+    def _sensors_health(self, health: int) -> None:
+        ok = bool(health & px4.SYS_STATUS_PREARM_CHECK)
         if ok != self.prearm_ok and self.prearm_ok is not None:
             # info either way: failing checks matter only at ARM, whose refusal is a warning
             self._note("info", f"pre-arm checks {'pass' if ok else 'fail'}")
         self.prearm_ok = ok
 
     def _on_extended_sys_state(self, msg: Message, now: float) -> None:
+        self._landed(msg.landed_state)
+
+    def _landed(self, landed_state: int) -> None:
         try:
-            self.landed_state = px4.LandedState(msg.landed_state)
+            self.landed_state = px4.LandedState(landed_state)
         except ValueError:
             self.landed_state = px4.LandedState.UNDEFINED
 

@@ -68,29 +68,25 @@ class Burst:
     @property
     def data(self) -> np.ndarray:
         """Every datagram's bytes, end to end (uint8)."""
-        if self._data is None:
-            self._join()
-        assert self._data is not None
-        return self._data
+        return self._joined()[0]
 
     @property
     def ends(self) -> np.ndarray:
         """Where each datagram ends in :attr:`data` (int64)."""
-        if self._ends is None:
-            self._join()
-        assert self._ends is not None
-        return self._ends
+        return self._joined()[1]
 
     @property
     def starts(self) -> np.ndarray:
         """Where each datagram begins in :attr:`data`."""
         return self.ends - np.diff(self.ends, prepend=0)
 
-    def _join(self) -> None:
-        pairs = self._pairs or ()
-        joined = b"".join(data for data, _ in pairs)
-        self._data = np.frombuffer(joined, dtype=np.uint8) if joined else _EMPTY
-        self._ends = np.cumsum(np.fromiter((len(d) for d, _ in pairs), np.int64, len(pairs)))
+    def _joined(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._data is None or self._ends is None:
+            pairs = self._pairs or ()
+            joined = b"".join(data for data, _ in pairs)
+            self._data = np.frombuffer(joined, dtype=np.uint8) if joined else _EMPTY
+            self._ends = np.cumsum(np.fromiter((len(d) for d, _ in pairs), np.int64, len(pairs)))
+        return self._data, self._ends
 
     def span(self, start: int, stop: int) -> bytes:
         """``data[start:stop]`` as bytes: a frame, or a datagram, to hand to pymavlink."""

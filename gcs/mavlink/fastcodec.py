@@ -50,6 +50,12 @@ pitchspeed, yawspeed, NaN; ATTITUDE_QUATERNION (31) q1, q2, q3, q4, rollspeed, p
 yawspeed (its extension repr_offset_q is not read). Values are the float32 fields as float64,
 bit for bit what pymavlink gives.
 
+The two health messages PX4 streams at 5 Hz are hot too (a vehicle's handler reads one field of
+each; through pymavlink, 254 vehicles' were 1.4 ms of every tick): SYS_STATUS (1)
+``values[:, 1:4]`` onboard_control_sensors_present, _enabled, _health; EXTENDED_SYS_STATE
+(245) ``values[:, 1:3]`` vtol_state, landed_state; they have no time_boot_ms: NaN in column 0
+and in the columns not named. Integer fields are exact in float64.
+
 Nothing here checks signatures. A signed frame is reported as signed (``Frames.signed``) and its
 values must not be used before the frame has passed pymavlink's signing check
 (:class:`gcs.mavlink.codec.PeerCodec` with the key); without a key the station takes signed frames
@@ -82,8 +88,12 @@ MALFORMED = (BAD_CRC, BAD_PREFIX, BAD_FLAGS)
 LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED  # 32
 ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE  # 30
 ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION  # 31
-HOT_IDS = (LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION)
-assert sorted(HOT_IDS) == list(range(ATTITUDE, LOCAL_POSITION_NED + 1))  # see _is_hot
+STATE_IDS = (LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION)
+assert sorted(STATE_IDS) == list(range(ATTITUDE, LOCAL_POSITION_NED + 1))  # see _is_hot
+SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS  # 1
+EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE  # 245
+HEALTH_IDS = (SYS_STATUS, EXTENDED_SYS_STATE)
+HOT_IDS = STATE_IDS + HEALTH_IDS
 
 _MAGIC_V1 = 0xFE
 _MAGIC_V2 = 0xFD
@@ -284,7 +294,8 @@ def _split(buf: np.ndarray, crc_extra: np.ndarray) -> np.ndarray:
 
 @jit
 def _is_hot(msgid: int) -> bool:
-    return ATTITUDE <= msgid <= LOCAL_POSITION_NED  # 30, 31, 32: the hot ids are consecutive
+    # 30, 31, 32: the state ids are consecutive
+    return ATTITUDE <= msgid <= LOCAL_POSITION_NED or msgid in (SYS_STATUS, EXTENDED_SYS_STATE)
 
 
 @jit
@@ -318,11 +329,20 @@ def _hot(buf: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             scratch[c] = buf[first + c]
         for c in range(m, _HOT_WIDTH):  # MAVLink 2 trims trailing zeros: pad them back
             scratch[c] = 0
-        values[j, 0] = words[0]
-        for c in range(1, 8):
-            values[j, c] = floats[c]
-        if msgid != ATTITUDE_QUATERNION:
-            values[j, 7] = np.nan
+        if msgid == SYS_STATUS:  # three uint32 words first: present, enabled, health
+            values[j, :] = np.nan
+            for c in range(3):
+                values[j, 1 + c] = words[c]
+        elif msgid == EXTENDED_SYS_STATE:  # vtol_state, landed_state (uint8)
+            values[j, :] = np.nan
+            values[j, 1] = scratch[0]
+            values[j, 2] = scratch[1]
+        else:
+            values[j, 0] = words[0]
+            for c in range(1, 8):
+                values[j, c] = floats[c]
+            if msgid != ATTITUDE_QUATERNION:
+                values[j, 7] = np.nan
         j += 1
     return index, values
 

@@ -32,6 +32,13 @@ HOT_FIELDS = {
         "time_boot_ms",
         *("q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed"),
     ),
+    # The health messages have no time: column 0 is NaN (None here).
+    fastcodec.SYS_STATUS: (
+        None,
+        *("onboard_control_sensors_present", "onboard_control_sensors_enabled"),
+        "onboard_control_sensors_health",
+    ),
+    fastcodec.EXTENDED_SYS_STATE: (None, "vtol_state", "landed_state"),
 }
 
 # pymavlink's MAVLink_bad_data reasons, by the status split gives the chunk.
@@ -110,8 +117,9 @@ def assert_agrees(data: bytes, peer_codec: bool = True) -> fastcodec.Frames:
             names = HOT_FIELDS[header.msgId]
             values = hot.values[k]
             for column, name in enumerate(names):
-                assert _same(values[column], getattr(chunk, name)), (name, chunk)
-            assert len(names) == 8 or math.isnan(values[7])
+                expected = math.nan if name is None else getattr(chunk, name)
+                assert _same(values[column], expected), (name, chunk)
+            assert np.isnan(values[len(names) :]).all()
     assert not hot_rows  # no hot row without its pymavlink message
     if peer_codec:
         _, errors = PeerCodec(255, 190).decode(data)
@@ -157,7 +165,7 @@ def _random_message(rng: random.Random) -> mavlink.MAVLink_message:
         )
 
     t = rng.choice([0, rng.randrange(2**32)])
-    choice = rng.randrange(5)
+    choice = rng.randrange(7)
     if choice == 0:
         return mavlink.MAVLink_local_position_ned_message(t, *(f() for _ in range(6)))
     if choice == 1:
@@ -167,6 +175,12 @@ def _random_message(rng: random.Random) -> mavlink.MAVLink_message:
         return mavlink.MAVLink_attitude_quaternion_message(t, *(f() for _ in range(7)), offset)
     if choice == 3:
         return mavlink.MAVLink_heartbeat_message(2, 12, 0x9D, rng.randrange(2**32), 4, 3)
+    if choice == 4:  # words high and low (0 and 2**32 - 1: float64 holds them exactly)
+        words = [rng.choice([0, 2**32 - 1, rng.randrange(2**32)]) for _ in range(3)]
+        rest = [rng.randrange(2**16) for _ in range(2)] + [rng.randrange(-(2**15), 2**15)]
+        return mavlink.MAVLink_sys_status_message(*words, *rest, -1, *[0] * 5, 0, 0, 0)
+    if choice == 5:
+        return mavlink.MAVLink_extended_sys_state_message(rng.randrange(5), rng.randrange(5))
     return mavlink.MAVLink_statustext_message(6, b"fastcodec %d" % rng.randrange(1000))
 
 
@@ -187,7 +201,7 @@ def test_random_valid_packets() -> None:
         data = _random_buffer(rng, rng.randrange(1, 12))
         frames = assert_agrees(data)
         assert (frames.status == fastcodec.OK).all()
-        full = {30: 28, 31: 48, 32: 28}
+        full = {30: 28, 31: 48, 32: 28, 1: 43, 245: 2}
         for row in np.flatnonzero(np.isin(frames.msgid, fastcodec.HOT_IDS)):
             payload = frames.length[row] - (12 if data[frames.offset[row]] == 0xFD else 8)
             trimmed += payload < full[int(frames.msgid[row])]

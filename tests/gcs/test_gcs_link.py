@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from udp_ports import free_udp_ports
 from waiting import until
 
+from gcs.fleet import SPOOFED
 from gcs.mavlink import link as link_module
 from gcs.mavlink import px4
 from gcs.mavlink.codec import (
@@ -361,6 +362,81 @@ async def test_global_position_is_read_until_every_vehicle_has_a_better_origin(
         await asyncio.wait_for(flight, 10.0)
     kinds = [m.get_type() for m in tlog_messages(tmp_path / "flight.tlog")]
     assert kinds.count("GLOBAL_POSITION_INT") == 2 * mission.n + 1  # every one kept
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same(
+    tmp_path: Path,
+) -> None:
+    """SYS_STATUS and EXTENDED_SYS_STATE in clean datagrams go the compiled way
+    (gcs.mavlink.fastcodec, Vehicle.take_health); beside a corrupt frame, through pymavlink
+    (Vehicle.handle). Two vehicles sent the same health, one each way, end with the same pre-arm
+    state, landed state and notices; a spoofer's health is dropped and counted either way."""
+    from gcs.core.mission import load_mission
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    port = free_udp_ports(1)
+    station = Station(
+        mission, Options(urls=[f"udpin://127.0.0.1:{port}"], log_dir=tmp_path, live=False)
+    )
+    flight = asyncio.create_task(station.run())
+    socks = []
+    for _ in range(3):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        socks.append(sock)
+    fast, slow = station.fleet.by_sysid[1], station.fleet.by_sysid[2]
+    corrupt = bytearray(raw_packet(highres_imu(), 2))
+    corrupt[-1] ^= 0xFF
+
+    def send(msg: mavlink.MAVLink_message) -> None:
+        socks[0].sendto(raw_packet(msg, 1), ("127.0.0.1", port))
+        socks[1].sendto(raw_packet(msg, 2) + bytes(corrupt), ("127.0.0.1", port))
+
+    def sys_status(health: int) -> mavlink.MAVLink_message:
+        present = px4.SYS_STATUS_SENSORS_PRESENT
+        return mavlink.MAVLink_sys_status_message(present, present, health, *[0] * 10)
+
+    prearm, landed = px4.SYS_STATUS_PREARM_CHECK, mavlink.MAVLink_extended_sys_state_message
+    try:
+        await until(lambda: station.links, 10.0, "the link open")
+        link = station.links[0]
+        send(heartbeat())
+        await until(lambda: fast.heartbeat_at and slow.heartbeat_at, 5.0, "heartbeats")
+        dropped = station.fleet.dropped_by_kind(SPOOFED)
+        socks[2].sendto(raw_packet(sys_status(prearm), 1), ("127.0.0.1", port))  # a spoofer
+        await until(lambda: station.fleet.dropped_by_kind(SPOOFED) == dropped + 1, 5.0, "spoof")
+        steps = [
+            (sys_status(0), (False, None)),
+            (sys_status(prearm | 0xFF), (True, None)),
+            (landed(0, 2), (True, px4.LandedState.IN_AIR)),
+            (sys_status(0xFF), (False, px4.LandedState.IN_AIR)),
+            (landed(0, 9), (False, px4.LandedState.UNDEFINED)),  # no such state
+        ]
+        for msg, state in steps:
+            send(msg)
+            await until(
+                lambda state=state: all(
+                    (v.prearm_ok, v.landed_state) == state for v in (fast, slow)
+                ),
+                5.0,
+                f"{msg.get_type()} taken both ways",
+            )
+        assert fast.prearm_ok is False and link.malformed == len(steps) + 1
+    finally:
+        for sock in socks:
+            sock.close()
+        station._stop.set()
+        await asyncio.wait_for(flight, 10.0)
+    lines = (tmp_path / "events.log").read_text().splitlines()
+    notes = {
+        k: [line.split(f"vehicle {k}: ")[1] for line in lines if f"vehicle {k}: " in line]
+        for k in (1, 2)
+    }
+    assert notes[1] == notes[2]
+    assert [n for n in notes[1] if "pre-arm" in n] == ["pre-arm checks pass", "pre-arm checks fail"]
 
 
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
