@@ -1,8 +1,8 @@
 """Numbers as CSV cells, compiled: what Python's ``"%.{d}f" % x`` writes, digit for digit.
 
 ticks.csv has a row a control tick with 12 numbers a vehicle (gcs.report): at 254 vehicles
-3,048 numbers, which one ``%``-format took 1.2 ms of every 20 ms tick (timeit; a tenth of the
-station's time in a 254-vehicle flight, py-spy). :func:`cells` writes the same text from a
+3,048 numbers, which one ``%``-format took 0.6-1.2 ms of every 20 ms tick (timeit; a tenth of
+the station's time in a 254-vehicle flight, py-spy). :func:`cells` writes the same text from a
 compiled loop.
 
 Exactness: ``%.{d}f`` rounds the exact binary value of ``x`` to ``d`` decimals, half to even
