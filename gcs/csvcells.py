@@ -31,6 +31,8 @@ def cells(values: np.ndarray, decimals: np.ndarray) -> str | None:
     """``values`` (k,) as ``",".join("%.{decimals[j]}f" % values[j])`` with NaN and infinities
     empty (``decimals`` at most :data:`MAX_DECIMALS`); None if a value is too large to format
     exactly here (see the module's text)."""
+    if len(decimals) and not 0 <= int(np.min(decimals)) <= int(np.max(decimals)) <= MAX_DECIMALS:
+        raise ValueError(f"decimals must be 0 to {MAX_DECIMALS}, got {sorted(set(decimals))}")
     out, exact = _cells(
         np.ascontiguousarray(values, dtype=np.float64),
         np.ascontiguousarray(decimals, dtype=np.int64),

@@ -75,11 +75,6 @@ class Burst:
         """Where each datagram ends in :attr:`data` (int64)."""
         return self._joined()[1]
 
-    @property
-    def starts(self) -> np.ndarray:
-        """Where each datagram begins in :attr:`data`."""
-        return self.ends - np.diff(self.ends, prepend=0)
-
     def _joined(self) -> tuple[np.ndarray, np.ndarray]:
         if self._data is None or self._ends is None:
             pairs = self._pairs or ()
@@ -98,6 +93,7 @@ class Burst:
     def __getitem__(self, d: int) -> tuple[bytes, Addr]:
         if self._pairs is not None:
             return self._pairs[d]
+        d = range(len(self))[d]  # a negative index from the end, IndexError past it
         stop = int(self.ends[d])
         start = int(self.ends[d - 1]) if d > 0 else 0
         return self.span(start, stop), self.addrs[d]

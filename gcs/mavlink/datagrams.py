@@ -212,7 +212,7 @@ class DatagramSocket:
             except (ConnectionRefusedError, ConnectionResetError):
                 self.errors += 1  # ICMP port unreachable for an earlier send (Linux)
                 continue
-            if got is None:
+            if not got:
                 break
             parts.append(got)
             count += len(got)

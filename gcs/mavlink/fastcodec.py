@@ -73,6 +73,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core.jit import jit
+from gcs.mavlink.burst import readonly
 
 # Chunk status (Frames.status); the malformed ones (pymavlink's MAVLink_bad_data) are the last.
 OK = 0  # a frame of a known message whose checksum is right
@@ -301,7 +302,8 @@ def _is_hot(msgid: int) -> bool:
 @jit
 def _hot(buf: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The OK hot frames of ``rows`` (:func:`_split`'s): (h, 4) int64 frame, msgid, sysid,
-    compid; (h, 8) float64 time_boot_ms and seven float32 fields (NaN past a message's six)."""
+    compid; (h, 8) float64 time_boot_ms and seven float32 fields (NaN past a message's six),
+    or for the health messages NaN, their integer fields, NaN (the module's text)."""
     k = rows.shape[1]
     h = 0
     for r in range(k):
@@ -405,8 +407,10 @@ def decode_datagrams(data: np.ndarray, ends: np.ndarray) -> Datagrams:
 
 
 def warm_up() -> None:
-    """Compile :func:`decode_datagrams` now (seconds on a cold cache), not on a vehicle's time."""
-    decode_datagrams(np.zeros(0, dtype=np.uint8), np.zeros(1, dtype=np.int64))
+    """Compile :func:`decode_datagrams` now (seconds on a cold cache), not on a vehicle's time,
+    for the read-only array every :class:`gcs.mavlink.burst.Burst` holds (numba compiles once
+    per type, and read-only is part of it)."""
+    decode_datagrams(readonly(np.zeros(0, dtype=np.uint8)), np.zeros(1, dtype=np.int64))
 
 
 _STRUCT_TO_NUMPY = {
@@ -474,8 +478,9 @@ def split(data: bytes | bytearray | memoryview | np.ndarray) -> Frames:
 
 
 def hot_states(data: bytes | bytearray | memoryview | np.ndarray, frames: Frames) -> HotStates:
-    """The valid LOCAL_POSITION_NED, ATTITUDE and ATTITUDE_QUATERNION frames of ``data`` (as
-    :func:`split` gave ``frames``), decoded: see :class:`HotStates`."""
+    """The valid LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION, SYS_STATUS and
+    EXTENDED_SYS_STATE frames of ``data`` (as :func:`split` gave ``frames``), decoded: see
+    :class:`HotStates`."""
     return HotStates(*_hot(_as_array(data), frames.rows))
 
 

@@ -111,8 +111,9 @@ class Link:
         """Bind, connect or open the carrier; :class:`LinkError` if what the URL names cannot be
         used (busy port, unknown host, missing device). A TCP client that is refused keeps
         trying in the background."""
-        if self._fast:
+        if self._fast:  # the decoder and the tlog's copy of a burst's frames
             fastcodec.warm_up()
+            Burst.warm_up()
         packer.warm_up()
         await self.carrier.open()
         return self

@@ -4,6 +4,8 @@ writes them one by one."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -12,6 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs.core import jit
 from gcs.mavlink.burst import Burst, gather
 from gcs.mavlink.codec import Tlog
 
@@ -41,9 +44,11 @@ def test_a_burst_is_its_datagrams_however_it_was_read(
         assert len(burst) == len(pairs), how
         assert list(burst) == pairs, how
         assert [burst[d] for d in range(len(pairs))] == pairs, how
+        assert [burst[d - len(pairs)] for d in range(len(pairs))] == pairs, how
         assert burst.data.tobytes() == b"".join(data for data, _ in pairs), how
         assert not burst.data.flags.writeable, how  # one type for the compiled readers
-        spans = zip(burst.starts.tolist(), burst.ends.tolist(), strict=True)
+        ends = burst.ends.tolist()
+        spans = zip([0, *ends][: len(ends)], ends, strict=True)
         assert [burst.span(a, b) for a, b in spans] == [data for data, _ in pairs], how
 
 
@@ -64,3 +69,31 @@ def test_the_tlog_writes_a_burst_s_frames_as_it_writes_them_one_by_one(
     spans.close()
     assert (tmp_path / "b.tlog").read_bytes() == (tmp_path / "a.tlog").read_bytes()
     assert spans.packets == one_by_one.packets == 50
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="FORMATION_NO_JIT=1: nothing is compiled")
+def test_warm_up_compiles_the_signatures_that_bursts_use() -> None:
+    """numba compiles a function once per argument type, and a read-only array is a type of
+    its own: after the warm-ups a link and a socket run when they open, decoding a burst read
+    either way, gathering recvmmsg's slots and writing a tlog compile nothing more (a cold
+    cache would stall the event loop for seconds at the first burst)."""
+    code = """
+import numpy as np, tempfile, pathlib
+from gcs.mavlink import burst, fastcodec
+from gcs.mavlink.codec import Tlog
+fastcodec.warm_up()
+burst.Burst.warm_up()
+kernels = (fastcodec._decode_datagrams, burst.spans)
+warm = [len(k.signatures) for k in kernels]
+one_by_one = burst.Burst.of([(b"\\xfd\\x01", ("127.0.0.1", 1))])
+gathered = burst.gather(np.zeros(128, np.uint8), 64, np.array([2, 0]), [("h", 1), ("h", 2)])
+with tempfile.TemporaryDirectory() as d:
+    tlog = Tlog(pathlib.Path(d) / "t.tlog")
+    for b in (one_by_one, gathered):
+        found = fastcodec.decode_datagrams(b.data, b.ends)
+        tlog.write_spans(b.data, found.frames.offset, found.frames.length)
+    tlog.close()
+assert [len(k.signatures) for k in kernels] == warm, [k.signatures for k in kernels]
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr

@@ -372,7 +372,8 @@ async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
     """SYS_STATUS and EXTENDED_SYS_STATE in clean datagrams go the compiled way
     (gcs.mavlink.fastcodec, Vehicle.take_health); beside a corrupt frame, through pymavlink
     (Vehicle.handle). Two vehicles sent the same health, one each way, end with the same pre-arm
-    state, landed state and notices; a spoofer's health is dropped and counted either way."""
+    state, landed state and notices; a spoofer's health, the compiled way, is dropped and
+    counted."""
     from gcs.core.mission import load_mission
     from gcs.station import Options, Station
 
