@@ -295,7 +295,9 @@ def schedule(mission: Mission, streams: str) -> list[list[bytes]]:
     slots: list[list[bytes]] = [[] for _ in range(CYCLE_TICKS * SLOTS)]
     vehicles = zip(mission.sysids(), vehicle_packets(mission, streams), strict=True)
     for i, (sysid, packets) in enumerate(vehicles):
-        start = round(stream_phase(i, stagger_s) * RATE_HZ)
+        # The tick its start falls in, from whole milliseconds: round() bunched the starts
+        # (half to even: 2, 1, 3, 1, 3 a tick) and floor() of the float product does too.
+        start = round(stream_phase(i, stagger_s) * 1000) * RATE_HZ // 1000
         for k in range(CYCLE_TICKS):
             slot = slots[k * SLOTS + sysid % SLOTS]
             for name, hz in rates.items():

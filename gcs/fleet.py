@@ -162,18 +162,24 @@ class Fleet:
         return self._params[1]
 
     def take_states(
-        self, slots: np.ndarray, kinds: np.ndarray, values: np.ndarray, now: float
+        self,
+        slots: np.ndarray,
+        kinds: np.ndarray,
+        compids: np.ndarray,
+        values: np.ndarray,
+        now: float,
     ) -> None:
-        """A burst of hot states (:mod:`gcs.mavlink.fastcodec`'s rows: message id ``kinds``,
-        ``values`` (k, 8)) for the vehicles in ``slots``, in arrival order, taken as each
-        vehicle's :meth:`Vehicle.take_state` would take them one by one (the vehicles were
-        heard already): :meth:`gcs.states.StateTable.take` writes the plausible ones in one
-        compiled call; what it leaves goes through ``take_state``, which counts and names what
-        it refuses."""
+        """A burst of hot states (:mod:`gcs.mavlink.fastcodec`'s rows: message id ``kinds``, from
+        components ``compids``, ``values`` (k, 8)) for the vehicles in ``slots``, in arrival
+        order, taken as each vehicle's :meth:`Vehicle.take` would take them one by one (the
+        vehicles were heard already): :meth:`gcs.states.StateTable.take` writes the plausible
+        ones in one compiled call; what it leaves goes through ``take``, which counts and names
+        what it refuses."""
         left = self.states.take(slots, kinds, values, now, self.max_position_m)
         if left.any():
             for k in np.flatnonzero(left).tolist():
-                self.vehicle(int(slots[k])).take_state(int(kinds[k]), values[k].tolist(), now)
+                vehicle = self.vehicle(int(slots[k]))
+                vehicle.take(int(kinds[k]), int(compids[k]), values[k].tolist(), now)
         if self.states.stale[slots].any():
             for k in set(slots[~left].tolist()):
                 self.vehicle(k).refresh(now)

@@ -59,7 +59,7 @@ class StateTable:
         """Write a burst of hot states (gcs.mavlink.fastcodec rows: message ids ``kinds``,
         ``values`` (k, 8); rows ``slots``) taken at ``now``, in order, each checked as
         :mod:`gcs.inputs` checks one (coordinates within ``bound_m``); returns (k,) bool, the
-        rows left for :meth:`gcs.vehicle.Vehicle.take_state` to take one by one, in order: every
+        rows left for :meth:`gcs.vehicle.Vehicle.take` to take one by one, in order: every
         row those checks refuse (it names why) and, after a refused position, every later
         position of that vehicle (each is checked against the last one taken); every position
         of a vehicle confirming a jump."""

@@ -25,7 +25,7 @@ import signal
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from itertools import repeat
+from itertools import compress, repeat
 from pathlib import Path
 from typing import IO, Any
 
@@ -42,7 +42,7 @@ from gcs.digest import Digest, Line
 from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.mavlink.codec import Addr, Message, Tlog
-from gcs.mavlink.fastcodec import HEALTH_IDS, HotStates
+from gcs.mavlink.fastcodec import HEARTBEAT, HotStates, is_state
 from gcs.mavlink.link import Link
 from gcs.mavlink.packer import Batch
 from gcs.mavlink.urls import parse_url
@@ -203,55 +203,85 @@ class Station:
                 link.want(self.wanted)
 
     def _on_states(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
-        """A burst's LOCAL_POSITION_NED and ATTITUDE (and 5 Hz health, :meth:`_on_health`),
-        decoded compiled: each vehicle admitted once for its path (every dropped state counted,
-        as one by one), the vehicle clock fed every sample, and the states taken by the fleet
-        at once (gcs.fleet.Fleet.take_states).
+        """A burst's hot messages, decoded compiled: each vehicle admitted once for its path
+        (every dropped row counted, as one by one), the status messages (HEARTBEAT and 5 Hz
+        health, :meth:`_on_status`) taken one by one, then the states: the vehicle clock fed
+        every sample and the states taken by the fleet at once (gcs.fleet.Fleet.take_states).
         A (system id, address) whose vehicle is pinned there is looked up in ``_pinned``: one
         C-level map over the burst, where admission was a Python call per vehicle."""
-        keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
-        pinned = self._pinned.setdefault(link, {})
-        slots = np.fromiter(map(pinned.get, keys, repeat(-1)), dtype=np.int64, count=len(keys))
+        slots = self._pinned_slots(link, hot, addrs)
         if (slots < 0).any():
+            beats = hot.kind == HEARTBEAT
+            if beats.any():  # they may pin, move or find a vehicle: first, one by one
+                beat = beats.tolist()
+                heartbeats = HotStates(hot.ids[beats], hot.values[beats])
+                self._on_heartbeats(link, heartbeats, list(compress(addrs, beat)))
+                rest = ~beats
+                addrs = [addr for addr, b in zip(addrs, beat, strict=True) if not b]
+                hot = HotStates(hot.ids[rest], hot.values[rest])
+                slots = self._pinned_slots(link, hot, addrs)
+            keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
             slots = self._admit_states(link, keys, slots)
             rows = np.flatnonzero(slots >= 0)
             if not rows.size:
                 return
             hot, slots = HotStates(hot.ids[rows], hot.values[rows]), slots[rows]
-        health = np.isin(hot.kind, HEALTH_IDS)
-        if health.any():
-            self._on_health(hot.kind[health], hot.values[health], slots[health])
-            if health.all():
+        state = is_state(hot.kind)
+        if not state.all():
+            status = ~state
+            self._on_status(HotStates(hot.ids[status], hot.values[status]), slots[status])
+            if not state.any():
                 return
-            hot, slots = HotStates(hot.ids[~health], hot.values[~health]), slots[~health]
+            hot, slots = HotStates(hot.ids[state], hot.values[state]), slots[state]
         self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
         heard = np.flatnonzero(np.bincount(slots, minlength=self.fleet.n))  # np.unique: 8x as long
         vehicles = [self.fleet.vehicle(k) for k in heard.tolist()]
         for vehicle in vehicles:
             vehicle.heard(now)
-        self.fleet.take_states(slots, hot.kind, hot.values, now)
+        self.fleet.take_states(slots, hot.kind, hot.compid, hot.values, now)
         for vehicle in vehicles:
             if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
                 self._flush_vehicle(vehicle)
 
-    def _on_health(self, kinds: np.ndarray, values: np.ndarray, slots: np.ndarray) -> None:
-        """A burst's SYS_STATUS and EXTENDED_SYS_STATE (admitted, decoded compiled): a few a
-        tick, each to its vehicle's handler in order (gcs.vehicle.Vehicle.take_health)."""
+    def _pinned_slots(self, link: Link, hot: HotStates, addrs: list[Addr]) -> np.ndarray:
+        """The slot of each row's vehicle if it is pinned to the row's path, else -1."""
+        keys = zip(hot.sysid.tolist(), addrs, strict=True)
+        pinned = self._pinned.setdefault(link, {})
+        return np.fromiter(map(pinned.get, keys, repeat(-1)), dtype=np.int64, count=len(addrs))
+
+    def _on_heartbeats(self, link: Link, hot: HotStates, addrs: list[Addr]) -> None:
+        """A burst's HEARTBEATs (decoded compiled) when some row is not pinned: each admitted
+        and taken before the next, as :meth:`_on_message` takes one (a heartbeat pins a vehicle,
+        or follows a lost one to a new path, and its vehicle is heard, no longer lost, before
+        the next is admitted); then the burst's other rows are admitted, as they were behind
+        heartbeats that came through pymavlink."""
+        rows = zip(hot.sysid.tolist(), hot.compid.tolist(), hot.values.tolist(), addrs, strict=True)
+        for sysid, compid, fields, addr in rows:
+            vehicle = self._admit(link, sysid, px4.is_autopilot(compid, int(fields[3])), addr)
+            if vehicle is not None:
+                vehicle.take(HEARTBEAT, compid, fields, self.clock.now())
+                self._flush_vehicle(vehicle)
+
+    def _on_status(self, hot: HotStates, slots: np.ndarray) -> None:
+        """A burst's HEARTBEATs, SYS_STATUS and EXTENDED_SYS_STATE (admitted, decoded compiled):
+        a few a tick, each to its vehicle's handler in order (gcs.vehicle.Vehicle.take)."""
         now = self.clock.now()
-        rows = zip(slots.tolist(), kinds.tolist(), values.tolist(), strict=True)
-        for slot, kind, fields in rows:
-            self.fleet.vehicle(slot).take_health(kind, fields, now)
+        rows = zip(
+            slots.tolist(), hot.kind.tolist(), hot.compid.tolist(), hot.values.tolist(), strict=True
+        )
+        for slot, kind, compid, fields in rows:
+            self.fleet.vehicle(slot).take(kind, compid, fields, now)
         for slot in dict.fromkeys(slots.tolist()):
             vehicle = self.fleet.vehicle(slot)
-            if vehicle.has_news():  # a pre-arm check passing or failing
+            if vehicle.has_news():  # connected (its requests), a mode change, a pre-arm check
                 self._flush_vehicle(vehicle)
 
     def _admit_states(
         self, link: Link, keys: list[tuple[int, Addr]], slots: np.ndarray
     ) -> np.ndarray:
         """``slots`` with the rows not in ``_pinned`` (-1) admitted: each key once, every
-        dropped state counted (a spoofer, a vehicle before its heartbeat); -1 stays dropped."""
+        dropped row counted (a spoofer, a vehicle before its heartbeat); -1 stays dropped."""
         admitted = {
             key: self._admit_state(link, *key)
             for key, slot in zip(keys, slots.tolist(), strict=True)

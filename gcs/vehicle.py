@@ -273,26 +273,14 @@ class Vehicle:
         if handler is not None:
             handler(self, msg, now)
 
-    def take_state(self, msgid: int, values: list[float], now: float) -> None:
-        """A LOCAL_POSITION_NED or ATTITUDE as :mod:`gcs.mavlink.fastcodec` decoded it
-        (time_boot_ms, then the message's fields in order), taken as :meth:`handle` takes the
-        message."""
+    def take(self, msgid: int, compid: int, values: list[float], now: float) -> None:
+        """A hot message (gcs.mavlink.fastcodec: a state or a status message) from component
+        ``compid`` as the compiled decoder gave it (its fields in the columns the module names),
+        taken as :meth:`handle` takes the message: the same field helpers, by :data:`_TAKERS`."""
         self.heard(now)
-        if msgid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            self._local_state(
-                (values[1], values[2], values[3]), (values[4], values[5], values[6]), now
-            )
-        elif msgid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            self._attitude((values[1], values[2], values[3]), now)
-
-    def take_health(self, msgid: int, values: list[float], now: float) -> None:
-        """A SYS_STATUS or EXTENDED_SYS_STATE as :mod:`gcs.mavlink.fastcodec` decoded it (its
-        fields in columns 1-3), taken as :meth:`handle` takes the message."""
-        self.heard(now)
-        if msgid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            self._sensors_health(int(values[3]))
-        elif msgid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            self._landed(int(values[2]))
+        taker = _TAKERS.get(msgid)
+        if taker is not None:
+            taker(self, compid, values, now)
 
     def heard(self, now: float) -> None:
         """Anything at all came from it (its link is alive)."""
@@ -302,12 +290,22 @@ class Vehicle:
             self._note("info", "link back")
 
     def _on_heartbeat(self, msg: Message, now: float) -> None:
-        if not px4.is_autopilot_heartbeat(msg):
+        autopilot = px4.is_autopilot_heartbeat(msg)
+        self._heartbeat(autopilot, msg.base_mode, msg.custom_mode, msg.system_status, now)
+
+    def _take_heartbeat(self, compid: int, values: list[float], now: float) -> None:
+        autopilot = px4.is_autopilot(compid, int(values[3]))
+        self._heartbeat(autopilot, int(values[4]), int(values[1]), int(values[5]), now)
+
+    def _heartbeat(
+        self, autopilot: bool, base_mode: int, custom_mode: int, system_status: int, now: float
+    ) -> None:
+        if not autopilot:
             return  # a camera, gimbal or another GCS on the same system id: not the autopilot
         old_mode, was_armed = self.custom_mode, self.armed
         self.heartbeat_at = now
-        self.base_mode, self.custom_mode = msg.base_mode, msg.custom_mode
-        self.system_status = msg.system_status
+        self.base_mode, self.custom_mode = base_mode, custom_mode
+        self.system_status = system_status
         if not self._connected:
             self._connected = True
             self._note("info", f"connected: {self.mode}, {'armed' if self.armed else 'disarmed'}")
@@ -325,6 +323,9 @@ class Vehicle:
     def _on_sys_status(self, msg: Message, now: float) -> None:
         self._sensors_health(msg.onboard_control_sensors_health)
 
+    def _take_sys_status(self, compid: int, values: list[float], now: float) -> None:
+        self._sensors_health(int(values[3]))
+
     def _sensors_health(self, health: int) -> None:
         ok = bool(health & px4.SYS_STATUS_PREARM_CHECK)
         if ok != self.prearm_ok and self.prearm_ok is not None:
@@ -335,6 +336,9 @@ class Vehicle:
     def _on_extended_sys_state(self, msg: Message, now: float) -> None:
         self._landed(msg.landed_state)
 
+    def _take_extended_sys_state(self, compid: int, values: list[float], now: float) -> None:
+        self._landed(int(values[2]))
+
     def _landed(self, landed_state: int) -> None:
         try:
             self.landed_state = px4.LandedState(landed_state)
@@ -344,6 +348,9 @@ class Vehicle:
     def _on_local_position(self, msg: Message, now: float) -> None:
         position = (float(msg.x), float(msg.y), float(msg.z))
         self._local_state(position, (float(msg.vx), float(msg.vy), float(msg.vz)), now)
+
+    def _take_local_position(self, compid: int, values: list[float], now: float) -> None:
+        self._local_state((values[1], values[2], values[3]), (values[4], values[5], values[6]), now)
 
     def _local_state(
         self, position: tuple[float, float, float], velocity: tuple[float, float, float], now: float
@@ -395,12 +402,15 @@ class Vehicle:
 
     def _set_jump(self, jump: tuple[tuple[float, float, float], float, int] | None) -> None:
         """The jump being confirmed; the state table knows there is one (a burst then leaves
-        this vehicle's positions to :meth:`take_state`, one by one)."""
+        this vehicle's positions to :meth:`take`, one by one)."""
         self._jump = jump
         self.states.jumping[self.row] = jump is not None
 
     def _on_attitude(self, msg: Message, now: float) -> None:
         self._attitude((float(msg.roll), float(msg.pitch), float(msg.yaw)), now)
+
+    def _take_attitude(self, compid: int, values: list[float], now: float) -> None:
+        self._attitude((values[1], values[2], values[3]), now)
 
     def _attitude(self, angles: tuple[float, float, float], now: float) -> None:
         kind = inputs.attitude(*angles)
@@ -710,6 +720,15 @@ _HANDLERS = {
     "COMMAND_ACK": Vehicle._on_command_ack,
     "PARAM_VALUE": Vehicle._on_param_value,
     "STATUSTEXT": Vehicle._on_statustext,
+}
+# The hot messages the station handles, as gcs.mavlink.fastcodec decodes them (Vehicle.take):
+# each the twin of its _HANDLERS entry, through the same field helper.
+_TAKERS = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: Vehicle._take_heartbeat,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: Vehicle._take_sys_status,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: Vehicle._take_extended_sys_state,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: Vehicle._take_local_position,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: Vehicle._take_attitude,
 }
 # What the station decodes; a link counts and drops the rest unparsed (gcs.mavlink.link).
 HANDLED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in _HANDLERS)

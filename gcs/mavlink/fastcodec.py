@@ -50,11 +50,13 @@ pitchspeed, yawspeed, NaN; ATTITUDE_QUATERNION (31) q1, q2, q3, q4, rollspeed, p
 yawspeed (its extension repr_offset_q is not read). Values are the float32 fields as float64,
 bit for bit what pymavlink gives.
 
-The two health messages PX4 streams at 5 Hz are hot too (a vehicle's handler reads one field of
-each; through pymavlink, 254 vehicles' were 1.4 ms of every tick): SYS_STATUS (1)
-``values[:, 1:4]`` onboard_control_sensors_present, _enabled, _health; EXTENDED_SYS_STATE
-(245) ``values[:, 1:3]`` vtol_state, landed_state; they have no time_boot_ms: NaN in column 0
-and in the columns not named. Integer fields are exact in float64.
+The status messages are hot too, the ones a vehicle's handler takes one by one
+(:data:`STATUS_IDS`): PX4 streams its two health messages at 5 Hz and its HEARTBEAT at 1 Hz,
+and through pymavlink 254 vehicles' health alone took 1.4 ms of every tick. They have no
+time_boot_ms: NaN in column 0 and in the columns not named. HEARTBEAT (0) ``values[:, 1:7]``
+custom_mode, type, autopilot, base_mode, system_status, mavlink_version; SYS_STATUS (1)
+``values[:, 1:4]`` onboard_control_sensors_present, _enabled, _health; EXTENDED_SYS_STATE (245)
+``values[:, 1:3]`` vtol_state, landed_state. Integer fields are exact in float64.
 
 Nothing here checks signatures. A signed frame is reported as signed (``Frames.signed``) and its
 values must not be used before the frame has passed pymavlink's signing check
@@ -91,10 +93,12 @@ ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE  # 30
 ATTITUDE_QUATERNION = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION  # 31
 STATE_IDS = (LOCAL_POSITION_NED, ATTITUDE, ATTITUDE_QUATERNION)
 assert sorted(STATE_IDS) == list(range(ATTITUDE, LOCAL_POSITION_NED + 1))  # see _is_hot
+HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT  # 0
 SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS  # 1
 EXTENDED_SYS_STATE = mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE  # 245
-HEALTH_IDS = (SYS_STATUS, EXTENDED_SYS_STATE)
-HOT_IDS = STATE_IDS + HEALTH_IDS
+# The hot messages a vehicle's handler takes one by one (a few a tick), not the state table.
+STATUS_IDS = (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE)
+HOT_IDS = STATE_IDS + STATUS_IDS
 
 _MAGIC_V1 = 0xFE
 _MAGIC_V2 = 0xFD
@@ -296,14 +300,24 @@ def _split(buf: np.ndarray, crc_extra: np.ndarray) -> np.ndarray:
 @jit
 def _is_hot(msgid: int) -> bool:
     # 30, 31, 32: the state ids are consecutive
-    return ATTITUDE <= msgid <= LOCAL_POSITION_NED or msgid in (SYS_STATUS, EXTENDED_SYS_STATE)
+    return ATTITUDE <= msgid <= LOCAL_POSITION_NED or msgid in (
+        HEARTBEAT,
+        SYS_STATUS,
+        EXTENDED_SYS_STATE,
+    )
+
+
+def is_state(kinds: np.ndarray) -> np.ndarray:
+    """Which of a burst's hot rows (message ids ``kinds``) are states (:data:`STATE_IDS`), the
+    rest status (:data:`STATUS_IDS`): two comparisons, where np.isin took 5-10 us a burst."""
+    return (kinds >= ATTITUDE) & (kinds <= LOCAL_POSITION_NED)
 
 
 @jit
 def _hot(buf: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The OK hot frames of ``rows`` (:func:`_split`'s): (h, 4) int64 frame, msgid, sysid,
     compid; (h, 8) float64 time_boot_ms and seven float32 fields (NaN past a message's six),
-    or for the health messages NaN, their integer fields, NaN (the module's text)."""
+    or for the status messages NaN, their integer fields, NaN (the module's text)."""
     k = rows.shape[1]
     h = 0
     for r in range(k):
@@ -331,7 +345,12 @@ def _hot(buf: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             scratch[c] = buf[first + c]
         for c in range(m, _HOT_WIDTH):  # MAVLink 2 trims trailing zeros: pad them back
             scratch[c] = 0
-        if msgid == SYS_STATUS:  # three uint32 words first: present, enabled, health
+        if msgid == HEARTBEAT:  # custom_mode (uint32), then five uint8
+            values[j, :] = np.nan
+            values[j, 1] = words[0]
+            for c in range(5):
+                values[j, 2 + c] = scratch[4 + c]
+        elif msgid == SYS_STATUS:  # three uint32 words first: present, enabled, health
             values[j, :] = np.nan
             for c in range(3):
                 values[j, 1 + c] = words[c]

@@ -86,13 +86,15 @@ class Px4Mode(IntEnum):
 
 
 def is_autopilot_heartbeat(msg: MAVLink_message) -> bool:
-    """Whether a decoded message is a flight controller's HEARTBEAT: component AUTOPILOT1 and
-    an autopilot type (a camera, gimbal or another GCS on the same system id is not one)."""
-    return (
-        msg.get_type() == "HEARTBEAT"
-        and msg.get_srcComponent() == MAV_COMP_ID_AUTOPILOT1
-        and getattr(msg, "autopilot", MAV_AUTOPILOT_INVALID) != MAV_AUTOPILOT_INVALID
-    )
+    """Whether a decoded message is a flight controller's HEARTBEAT (:func:`is_autopilot`)."""
+    return msg.get_type() == "HEARTBEAT" and is_autopilot(msg.get_srcComponent(), msg.autopilot)
+
+
+def is_autopilot(compid: int, autopilot: int) -> bool:
+    """Whether a HEARTBEAT from component ``compid`` with field ``autopilot`` is a flight
+    controller's: component AUTOPILOT1 and an autopilot type (a camera, gimbal or another GCS on
+    the same system id is not one)."""
+    return compid == MAV_COMP_ID_AUTOPILOT1 and autopilot != MAV_AUTOPILOT_INVALID
 
 
 def decode_custom_mode(custom_mode: int) -> tuple[int, int]:

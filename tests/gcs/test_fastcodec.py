@@ -32,7 +32,11 @@ HOT_FIELDS = {
         "time_boot_ms",
         *("q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed"),
     ),
-    # The health messages have no time: column 0 is NaN (None here).
+    # The status messages have no time: column 0 is NaN (None here).
+    fastcodec.HEARTBEAT: (
+        None,
+        *("custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"),
+    ),
     fastcodec.SYS_STATUS: (
         None,
         *("onboard_control_sensors_present", "onboard_control_sensors_enabled"),
@@ -174,7 +178,9 @@ def _random_message(rng: random.Random) -> mavlink.MAVLink_message:
         offset = [f() for _ in range(4)] if rng.random() < 0.5 else [0.0] * 4
         return mavlink.MAVLink_attitude_quaternion_message(t, *(f() for _ in range(7)), offset)
     if choice == 3:
-        return mavlink.MAVLink_heartbeat_message(2, 12, 0x9D, rng.randrange(2**32), 4, 3)
+        mode = rng.choice([0, 2**32 - 1, rng.randrange(2**32)])
+        small = [rng.choice([0, 255, rng.randrange(256)]) for _ in range(5)]  # 0s: trimmed
+        return mavlink.MAVLink_heartbeat_message(*small[:3], mode, *small[3:])
     if choice == 4:  # words high and low (0 and 2**32 - 1: float64 holds them exactly)
         words = [rng.choice([0, 2**32 - 1, rng.randrange(2**32)]) for _ in range(3)]
         rest = [rng.randrange(2**16) for _ in range(2)] + [rng.randrange(-(2**15), 2**15)]
@@ -201,7 +207,7 @@ def test_random_valid_packets() -> None:
         data = _random_buffer(rng, rng.randrange(1, 12))
         frames = assert_agrees(data)
         assert (frames.status == fastcodec.OK).all()
-        full = {30: 28, 31: 48, 32: 28, 1: 43, 245: 2}
+        full = {30: 28, 31: 48, 32: 28, 0: 9, 1: 43, 245: 2}
         for row in np.flatnonzero(np.isin(frames.msgid, fastcodec.HOT_IDS)):
             payload = frames.length[row] - (12 if data[frames.offset[row]] == 0xFD else 8)
             trimmed += payload < full[int(frames.msgid[row])]

@@ -6,9 +6,11 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import socket
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
@@ -73,8 +75,10 @@ def heartbeat() -> mavlink.MAVLink_message:
     return mavlink.MAVLink_heartbeat_message(2, 12, 0x1D, px4.Px4Mode.AUTO_LOITER, 3, 3)
 
 
-def raw_packet(msg: mavlink.MAVLink_message, sysid: int = 1, key: bytes | None = None) -> bytes:
-    mav = mavlink.MAVLink(None, sysid, 1)
+def raw_packet(
+    msg: mavlink.MAVLink_message, sysid: int = 1, key: bytes | None = None, compid: int = 1
+) -> bytes:
+    mav = mavlink.MAVLink(None, sysid, compid)
     if key is not None:
         mav.signing.secret_key = key
         mav.signing.sign_outgoing = True
@@ -366,14 +370,15 @@ async def test_global_position_is_read_until_every_vehicle_has_a_better_origin(
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
-async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same(
+async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same(
     tmp_path: Path,
 ) -> None:
-    """SYS_STATUS and EXTENDED_SYS_STATE in clean datagrams go the compiled way
-    (gcs.mavlink.fastcodec, Vehicle.take_health); beside a corrupt frame, through pymavlink
-    (Vehicle.handle). Two vehicles sent the same health, one each way, end with the same pre-arm
-    state, landed state and notices; a spoofer's health, the compiled way, is dropped and
-    counted."""
+    """HEARTBEAT, SYS_STATUS and EXTENDED_SYS_STATE in clean datagrams go the compiled way
+    (gcs.mavlink.fastcodec, Vehicle.take); beside a corrupt frame, through pymavlink
+    (Vehicle.handle). Two vehicles sent the same messages, one each way, connect alike and end
+    with the same mode, armed state, pre-arm state, landed state and notices (a camera's
+    heartbeat on their system id changes nothing); a spoofer's health and heartbeat, the
+    compiled way, are dropped and counted."""
     from gcs.core.mission import load_mission
     from gcs.station import Options, Station
 
@@ -392,9 +397,13 @@ async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
     corrupt = bytearray(raw_packet(highres_imu(), 2))
     corrupt[-1] ^= 0xFF
 
-    def send(msg: mavlink.MAVLink_message) -> None:
-        socks[0].sendto(raw_packet(msg, 1), ("127.0.0.1", port))
-        socks[1].sendto(raw_packet(msg, 2) + bytes(corrupt), ("127.0.0.1", port))
+    def send(msg: mavlink.MAVLink_message, compid: int = 1) -> None:
+        socks[0].sendto(raw_packet(msg, 1, compid=compid), ("127.0.0.1", port))
+        socks[1].sendto(raw_packet(msg, 2, compid=compid) + bytes(corrupt), ("127.0.0.1", port))
+
+    def mode(custom_mode: int, armed: bool) -> mavlink.MAVLink_message:
+        base = 0x1D | (0x80 if armed else 0)
+        return mavlink.MAVLink_heartbeat_message(2, 12, base, custom_mode, 4 if armed else 3, 3)
 
     def sys_status(health: int) -> mavlink.MAVLink_message:
         present = px4.SYS_STATUS_SENSORS_PRESENT
@@ -406,21 +415,27 @@ async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
         link = station.links[0]
         send(heartbeat())
         await until(lambda: fast.heartbeat_at and slow.heartbeat_at, 5.0, "heartbeats")
+        loiter, offboard = int(px4.Px4Mode.AUTO_LOITER), int(px4.Px4Mode.OFFBOARD)
         dropped = station.fleet.dropped_by_kind(SPOOFED)
-        socks[2].sendto(raw_packet(sys_status(prearm), 1), ("127.0.0.1", port))  # a spoofer
-        await until(lambda: station.fleet.dropped_by_kind(SPOOFED) == dropped + 1, 5.0, "spoof")
+        for msg in (sys_status(prearm), mode(offboard, True)):  # a spoofer
+            socks[2].sendto(raw_packet(msg, 1), ("127.0.0.1", port))
+        await until(lambda: station.fleet.dropped_by_kind(SPOOFED) == dropped + 2, 5.0, "spoof")
         steps = [
-            (sys_status(0), (False, None)),
-            (sys_status(prearm | 0xFF), (True, None)),
-            (landed(0, 2), (True, px4.LandedState.IN_AIR)),
-            (sys_status(0xFF), (False, px4.LandedState.IN_AIR)),
-            (landed(0, 9), (False, px4.LandedState.UNDEFINED)),  # no such state
+            (sys_status(0), 1, (False, None, loiter, False)),
+            (sys_status(prearm | 0xFF), 1, (True, None, loiter, False)),
+            (mode(offboard, True), 1, (True, None, offboard, True)),
+            (landed(0, 2), 1, (True, px4.LandedState.IN_AIR, offboard, True)),
+            (mode(loiter, False), 100, (True, px4.LandedState.IN_AIR, offboard, True)),  # camera
+            (sys_status(0xFF), 1, (False, px4.LandedState.IN_AIR, offboard, True)),
+            (mode(loiter, False), 1, (False, px4.LandedState.IN_AIR, loiter, False)),
+            (landed(0, 9), 1, (False, px4.LandedState.UNDEFINED, loiter, False)),  # no such state
         ]
-        for msg, state in steps:
-            send(msg)
+        for msg, compid, state in steps:
+            send(msg, compid)
             await until(
                 lambda state=state: all(
-                    (v.prearm_ok, v.landed_state) == state for v in (fast, slow)
+                    (v.prearm_ok, v.landed_state, v.custom_mode, v.armed) == state
+                    for v in (fast, slow)
                 ),
                 5.0,
                 f"{msg.get_type()} taken both ways",
@@ -438,6 +453,11 @@ async def test_health_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
     }
     assert notes[1] == notes[2]
     assert [n for n in notes[1] if "pre-arm" in n] == ["pre-arm checks pass", "pre-arm checks fail"]
+    assert [n for n in notes[1] if "armed" in n] == [
+        "connected: AUTO.LOITER, disarmed",
+        "OFFBOARD, armed, ACTIVE",
+        "AUTO.LOITER, disarmed, STANDBY",
+    ]
 
 
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
@@ -664,9 +684,14 @@ def highres_imu() -> mavlink.MAVLink_message:
     return mavlink.MAVLink_highres_imu_message(7, *([0.5] * 13), 0x1FFF)
 
 
-STATE_FIELDS = {
-    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
-    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+# The hot messages' columns (gcs.mavlink.fastcodec's docstring); None: NaN (no time).
+HOT_FIELDS = {
+    "LOCAL_POSITION_NED": ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"),
+    "ATTITUDE": ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    "HEARTBEAT": (
+        None,
+        *("custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"),
+    ),
 }
 
 
@@ -675,11 +700,12 @@ STATE_FIELDS = {
 async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unparsed(
     tmp_path: Path,
 ) -> None:
-    """With a wanted set and on_states (gcs.mavlink.fastcodec): the hot states go to on_states
-    with pymavlink's values, bit for bit, in order; other wanted messages as pymavlink objects,
-    in order; unwanted ones counted and kept in the tlog; a datagram with anything odd in it
-    takes the pymavlink path whole and is reported as before. (A burst's states are handed on
-    after its other messages, so the two kinds are each in order, not interleaved.)"""
+    """With a wanted set and on_states (gcs.mavlink.fastcodec): the hot messages (states,
+    heartbeats) go to on_states with pymavlink's values, bit for bit, in order; other wanted
+    messages as pymavlink objects, in order; unwanted ones counted and kept in the tlog; a
+    datagram with anything odd in it takes the pymavlink path whole and is reported as before.
+    (A burst's hot messages are handed on after its other messages, so the two kinds are each
+    in order, not interleaved.)"""
     port = free_port()
     got: list[tuple[str, int, int, list[float]]] = []
     arrived = asyncio.Event()
@@ -719,20 +745,17 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         reference = PeerCodec(255, 190)
         expected = [m for data in (*packets, bundle, packets[3]) for m in reference.decode(data)[0]]
         expected = [m for m in expected if m.get_type() in ids]
-        # Each kind in order: the states (decoded compiled) and the messages (pymavlink).
+        # Each kind in order: the hot ones (decoded compiled), the one beside the corrupt frame
+        # (pymavlink).
         got = [g for g in got if g[3]] + [g for g in got if not g[3]]
-        from_pymavlink = [m.get_type() == "HEARTBEAT" for m in expected]
-        from_pymavlink[-1] = True  # the state beside the corrupt frame
-        expected = [m for m, slow in zip(expected, from_pymavlink, strict=True) if not slow] + [
-            m for m, slow in zip(expected, from_pymavlink, strict=True) if slow
-        ]
         assert [g[0] for g in got] == [m.get_type() for m in expected]
         for (kind, sysid, compid, values), msg in zip(got, expected, strict=True):
             assert (sysid, compid) == (msg.get_srcSystem(), msg.get_srcComponent())
             if values:  # else a state in a datagram with a bad frame: on_message, from pymavlink
-                fields = [msg.time_boot_ms, *(getattr(msg, f) for f in STATE_FIELDS[kind])]
-                assert values[:7] == fields  # exact: float32 fields as pymavlink gives them
-        assert sum(1 for g in got if g[3]) == 3  # all but the one beside the corrupt frame
+                fields = [math.nan if f is None else getattr(msg, f) for f in HOT_FIELDS[kind]]
+                # exact: float32 fields as pymavlink gives them
+                np.testing.assert_array_equal(values[:7], fields)
+        assert sum(1 for g in got if g[3]) == 5  # all but the one beside the corrupt frame
         assert gcs.ignored == 2 and gcs.malformed == 1
         assert gcs.received == len(got) + gcs.ignored
     finally:

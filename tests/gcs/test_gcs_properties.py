@@ -699,14 +699,47 @@ class _Uncached(dict):  # type: ignore[type-arg]
         return {}
 
 
+# A burst's rows: a state, or the HEARTBEAT of an autopilot, of a camera on its system id
+# (component 100) or of another GCS (component 1, MAV_AUTOPILOT_INVALID): not an autopilot's.
+ROW_KINDS = st.sampled_from(["state", "state", "autopilot", "camera", "gcs"])
+HEARTBEAT_SENDER = {"autopilot": (1, 12), "camera": (100, 12), "gcs": (1, 8)}  # compid, autopilot
 STATION_OPS = st.lists(
     st.one_of(
         st.tuples(st.just("heartbeat"), SYSIDS, ADDRS),
         st.tuples(st.just("lost"), SYSIDS, st.booleans()),
-        st.tuples(st.just("states"), st.lists(st.tuples(SYSIDS, ADDRS), min_size=1, max_size=12)),
+        st.tuples(
+            st.just("burst"), st.lists(st.tuples(SYSIDS, ADDRS, ROW_KINDS), min_size=1, max_size=12)
+        ),
     ),
     max_size=60,
 )
+
+
+def _hot_burst(rows: list[tuple[int, Any, str]], t_ms: float) -> Any:
+    """The HotStates gcs.mavlink.fastcodec gives for ``rows``: LOCAL_POSITION_NED at x = the
+    row's index, HEARTBEATs in custom_mode = the row's index."""
+    from gcs.mavlink.fastcodec import HotStates
+
+    k = len(rows)
+    ids = np.zeros((k, 4), dtype=np.int64)
+    values = np.full((k, 8), math.nan)
+    for j, (sysid, _, kind) in enumerate(rows):
+        ids[j, 2] = sysid
+        if kind == "state":
+            ids[j, 1:4:2] = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1
+            values[j, :7] = [t_ms + j, j, 0.0, 0.0, 0.0, 0.0, 0.0]
+        else:
+            compid, autopilot = HEARTBEAT_SENDER[kind]
+            ids[j, 1:4:2] = mavlink.MAVLINK_MSG_ID_HEARTBEAT, compid
+            values[j, 1:7] = [j, 2, autopilot, 0x1D, 3, 3]
+    return HotStates(ids, values)
+
+
+def _pymavlink_heartbeat(sysid: int, kind: str, j: int) -> Any:
+    compid, autopilot = HEARTBEAT_SENDER[kind]
+    msg = mavlink.MAVLink_heartbeat_message(2, autopilot, 0x1D, j, 3, 3)
+    msg.pack(mavlink.MAVLink(None, sysid, compid))  # its header: system and component ids
+    return msg
 
 
 @properties(200)
@@ -714,19 +747,37 @@ STATION_OPS = st.lists(
 @example(  # pinned at one port, lost, heard again at another: the first port's states dropped
     [
         ("heartbeat", 1, ("127.0.0.1", 14580)),
-        ("states", [(1, ("127.0.0.1", 14580))]),
+        ("burst", [(1, ("127.0.0.1", 14580), "state")]),
         ("lost", 1, True),
         ("heartbeat", 1, ("127.0.0.1", 14581)),
-        ("states", [(1, ("127.0.0.1", 14580)), (1, ("127.0.0.1", 14581))]),
+        ("burst", [(1, ("127.0.0.1", 14580), "state"), (1, ("127.0.0.1", 14581), "state")]),
     ]
 )
-def test_states_admitted_from_the_pinned_table_are_those_admitted_one_by_one(
+@example(  # a first heartbeat behind its vehicle's states, a camera's and a spoofer's beside it
+    [
+        (
+            "burst",
+            [
+                (2, ("127.0.0.1", 14580), "state"),
+                (2, ("127.0.0.1", 14580), "camera"),
+                (2, ("127.0.0.1", 14580), "autopilot"),
+                (2, ("127.0.0.1", 14581), "autopilot"),
+                (2, ("127.0.0.1", 14580), "state"),
+            ],
+        ),
+        ("lost", 2, True),
+        ("burst", [(2, ("127.0.0.1", 14581), "gcs"), (2, ("127.0.0.1", 14581), "autopilot")]),
+    ]
+)
+def test_a_burst_admitted_from_the_pinned_table_is_taken_as_one_by_one(
     ops: list[tuple[Any, ...]],
 ) -> None:
     """gcs.station keeps (system id, address) -> slot of every vehicle pinned there, so that a
-    burst's states are admitted in one lookup: whatever heartbeats pin, lose and move the
-    vehicles, it admits, drops and counts the same states as a station admitting each one
-    through Fleet.admit, and leaves the same routes and state table."""
+    burst's hot rows are admitted in one lookup, and takes the burst's heartbeats the compiled
+    way (Vehicle.take). Whatever heartbeats pin, lose and move the vehicles, it admits, drops
+    and counts the same rows, and leaves the same routes, state table and vehicle modes, as a
+    station admitting each state through Fleet.admit after the burst's heartbeats went through
+    pymavlink one by one (Station._on_message), as they did before they were hot."""
     from gcs.mavlink.fastcodec import HotStates
     from gcs.mavlink.link import Link
     from gcs.mavlink.urls import parse_url
@@ -743,21 +794,28 @@ def test_states_admitted_from_the_pinned_table_are_those_admitted_one_by_one(
                 station._admit(link, op[1], True, op[2])
             elif op[0] == "lost" and op[1] in station.fleet.by_sysid:
                 station.fleet.by_sysid[op[1]].lost = op[2]
-            elif op[0] == "states":
-                keys = op[1]
-                k = len(keys)
-                ids = np.zeros((k, 4), dtype=np.int64)
-                ids[:, 1] = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-                ids[:, 2] = [sysid for sysid, _ in keys]
-                values = np.zeros((k, 8))
-                values[:, 0] = t_ms + np.arange(k)
-                values[:, 1] = np.arange(k)  # x: which state of the burst it was
-                values[:, 7] = math.nan
-                station._on_states(link, HotStates(ids, values), [addr for _, addr in keys])
+            elif op[0] == "burst" and station is cached:
+                station._on_states(link, _hot_burst(op[1], t_ms), [a for _, a, _ in op[1]])
+            elif op[0] == "burst":
+                states = [row for row in op[1] if row[2] == "state"]
+                for j, (sysid, addr, kind) in enumerate(op[1]):
+                    if kind != "state":
+                        station._on_message(link, _pymavlink_heartbeat(sysid, kind, j), addr)
+                if states:
+                    hot = _hot_burst(op[1], t_ms)
+                    rows = [j for j, row in enumerate(op[1]) if row[2] == "state"]
+                    hot = HotStates(hot.ids[rows], hot.values[rows])
+                    station._on_states(link, hot, [a for _, a, _ in states])
         t_ms += 20.0
         assert cached.fleet.dropped == uncached.fleet.dropped
         assert cached.routes == uncached.routes and cached.fleet.paths == uncached.fleet.paths
         np.testing.assert_array_equal(cached.fleet.states.p, uncached.fleet.states.p)
+        for a, b in zip(cached.fleet.vehicles, uncached.fleet.vehicles, strict=True):
+            assert (a.custom_mode, a.base_mode, a.heartbeat_at is None) == (
+                b.custom_mode,
+                b.base_mode,
+                b.heartbeat_at is None,
+            )
         assert cached.clock.vehicle_s == uncached.clock.vehicle_s or (
             math.isnan(cached.clock.vehicle_s) and math.isnan(uncached.clock.vehicle_s)
         )

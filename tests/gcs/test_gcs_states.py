@@ -1,5 +1,5 @@
 """The burst form of the receive path (gcs.fleet.Fleet.take_states, gcs.states.StateTable.take)
-against the one-by-one form (gcs.vehicle.Vehicle.take_state): the same states, the same
+against the one-by-one form (gcs.vehicle.Vehicle.take): the same states, the same
 refusals counted and named, the same jump confirmations, for any burst."""
 
 from __future__ import annotations
@@ -73,11 +73,11 @@ def test_a_burst_takes_what_one_by_one_takes(
         values = np.array([v for _, _, v in burst])
         for vehicle in burst_fleet.vehicles:
             vehicle.heard(now)
-        burst_fleet.take_states(slots, kinds, values, now)
+        burst_fleet.take_states(slots, kinds, np.ones_like(kinds), values, now)
         for slot, kind, v in burst:
             vehicle = single_fleet.slots[slot]
             assert vehicle is not None
-            vehicle.take_state(kind, v, now)
+            vehicle.take(kind, 1, v, now)
         for a, b in zip(burst_fleet.vehicles, single_fleet.vehicles, strict=True):
             np.testing.assert_array_equal(a.position_ned, b.position_ned)
             np.testing.assert_array_equal(a.velocity_ned, b.velocity_ned)
@@ -105,9 +105,9 @@ def test_the_burst_screen_refuses_what_the_checks_refuse() -> None:
     for start, position, velocity, taken in cases:
         fleet = fleets()[0]
         first = np.array([[0.0, *start, 0.0, 0.0, 0.0, math.nan]])
-        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), first, 0.0)
+        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), np.ones(1), first, 0.0)
         values = np.array([[0.0, *position, *velocity, math.nan]])
-        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), values, 0.02)
+        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), np.ones(1), values, 0.02)
         vehicle = fleet.slots[0]
         assert vehicle is not None
         assert (vehicle.position_at == 0.02) == taken, (position, velocity)
