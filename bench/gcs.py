@@ -160,8 +160,9 @@ def enter_formation(seq: Sequence, now: float = 0.0) -> None:
 
 def settle(vehicle: Vehicle) -> None:
     """Take ``vehicle`` through what a PX4 answers on connection (its heartbeat: OFFBOARD,
-    armed; an ACK for every command; the parameters read), so that a tick measures the
-    flight's steady state, not a connection's (commands retried, parameters asked again)."""
+    armed; an ACK for every command, and HOME_POSITION when asked for it; the parameters read),
+    so that a tick measures the flight's steady state, not a connection's (commands retried,
+    parameters asked again, GLOBAL_POSITION_INT read for an origin until a home comes)."""
     mav = mavlink.MAVLink(None, vehicle.sysid, px4.MAV_COMP_ID_AUTOPILOT1)
 
     def hear(msg: mavlink.MAVLink_message) -> None:
@@ -177,6 +178,9 @@ def settle(vehicle: Vehicle) -> None:
             break
         for msg in commands:
             hear(mavlink.MAVLink_command_ack_message(msg.command, 0, 0, 0, GCS_SYSTEM_ID, 0))
+            home = mavlink.MAVLINK_MSG_ID_HOME_POSITION
+            if msg.command == mavlink.MAV_CMD_REQUEST_MESSAGE and int(msg.param1) == home:
+                hear(plausible_message("HOME_POSITION", 0.0))  # PX4 answers with the message
     for name, (_, value) in px4.PARAM_DEFAULTS.items():
         if name in px4.READ_PARAMS:
             hear(mavlink.MAVLink_param_value_message(name.encode(), value, 9, 0, 0))
@@ -359,6 +363,7 @@ def tick_cost(n: int, streams: str) -> dict[str, float]:
     # station of its own (the first would take a second link's vehicles for spoofers).
     everything = Link(url, other._on_message)
     enter_formation(seq)
+    station._want_origin_fallback()  # every vehicle has its home: the links narrow
     ticks = tick_datagrams(station.mission, streams)
     decode_us, pymavlink_us, tick_us = [], [], []
     for k in range(CYCLE_TICKS + 5):
@@ -513,6 +518,7 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     station._on_states, station._flush = timed_states, timed_flush  # type: ignore[method-assign]
     for vehicle in station.fleet.vehicles:
         settle(vehicle)  # no connection requests: the emitter answers nothing
+    station._want_origin_fallback()  # every vehicle has its home: the links open narrowed
     flight = asyncio.create_task(station.run())  # in its connect phase until every state is in
     fleet = station.fleet
     deadline = time.monotonic() + 30.0
