@@ -214,25 +214,22 @@ class Station:
             beats = hot.kind == HEARTBEAT
             if beats.any():  # they may pin, move or find a vehicle: first, one by one
                 beat = beats.tolist()
-                heartbeats = HotStates(hot.ids[beats], hot.values[beats])
-                self._on_heartbeats(link, heartbeats, list(compress(addrs, beat)))
-                rest = ~beats
-                addrs = [addr for addr, b in zip(addrs, beat, strict=True) if not b]
-                hot = HotStates(hot.ids[rest], hot.values[rest])
+                self._on_heartbeats(link, hot.select(beats), list(compress(addrs, beat)))
+                addrs = list(compress(addrs, (~beats).tolist()))
+                hot = hot.select(~beats)
                 slots = self._pinned_slots(link, hot, addrs)
             keys = list(zip(hot.sysid.tolist(), addrs, strict=True))
             slots = self._admit_states(link, keys, slots)
             rows = np.flatnonzero(slots >= 0)
             if not rows.size:
                 return
-            hot, slots = HotStates(hot.ids[rows], hot.values[rows]), slots[rows]
+            hot, slots = hot.select(rows), slots[rows]
         state = is_state(hot.kind)
         if not state.all():
-            status = ~state
-            self._on_status(HotStates(hot.ids[status], hot.values[status]), slots[status])
+            self._on_status(hot.select(~state), slots[~state])
             if not state.any():
                 return
-            hot, slots = HotStates(hot.ids[state], hot.values[state]), slots[state]
+            hot, slots = hot.select(state), slots[state]
         self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
         heard = np.flatnonzero(np.bincount(slots, minlength=self.fleet.n))  # np.unique: 8x as long
@@ -299,7 +296,7 @@ class Station:
         return out
 
     def _admit_state(self, link: Link, sysid: int, addr: Addr) -> Vehicle | None:
-        """:meth:`_admit` of a state (not a heartbeat): at once for a vehicle on the path it is
+        """:meth:`_admit` of a hot row not a heartbeat's: at once for a vehicle on the path it is
         pinned to (every state of a healthy flight; its route is already that path), which
         ``_pinned`` then keeps until a route changes."""
         if self.plan is None:

@@ -1,6 +1,7 @@
 """One vehicle as the ground station sees it: a sans-I/O state machine.
 
-Decoded pymavlink messages and the time go in (:meth:`Vehicle.handle`, :meth:`Vehicle.poll`);
+Decoded pymavlink messages, the compiled decoder's hot rows and the time go in
+(:meth:`Vehicle.handle`, :meth:`Vehicle.take`, :meth:`Vehicle.poll`);
 messages to send and notices for the operator come out (:meth:`Vehicle.drain`). No sockets, no
 clock of its own, so the same object runs under asyncio, in tests and against recorded captures.
 

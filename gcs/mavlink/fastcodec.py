@@ -195,6 +195,10 @@ class HotStates(NamedTuple):
     ids: np.ndarray  # frame (column in Frames.rows), kind (message id), sysid, compid
     values: np.ndarray
 
+    def select(self, rows: np.ndarray) -> HotStates:
+        """The rows ``rows`` (a mask or indices), in order."""
+        return HotStates(self.ids[rows], self.values[rows])
+
     @property
     def frame(self) -> np.ndarray:
         return self.ids[:, 0]

@@ -8,6 +8,7 @@ import lzma
 import math
 import random
 import struct
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -202,7 +203,7 @@ def _random_buffer(rng: random.Random, count: int) -> bytes:
 
 def test_random_valid_packets() -> None:
     rng = random.Random(12)
-    trimmed = 0
+    trimmed: Counter[int] = Counter()
     for _ in range(200):
         data = _random_buffer(rng, rng.randrange(1, 12))
         frames = assert_agrees(data)
@@ -210,8 +211,9 @@ def test_random_valid_packets() -> None:
         full = {30: 28, 31: 48, 32: 28, 0: 9, 1: 43, 245: 2}
         for row in np.flatnonzero(np.isin(frames.msgid, fastcodec.HOT_IDS)):
             payload = frames.length[row] - (12 if data[frames.offset[row]] == 0xFD else 8)
-            trimmed += payload < full[int(frames.msgid[row])]
-    assert trimmed > 50  # MAVLink 2's trimmed payloads were exercised
+            trimmed[int(frames.msgid[row])] += payload < full[int(frames.msgid[row])]
+    # MAVLink 2's trimmed payloads were exercised, for every hot message
+    assert all(trimmed[msgid] >= 5 for msgid in fastcodec.HOT_IDS), trimmed
 
 
 def test_signed_frames_reported_signed() -> None:

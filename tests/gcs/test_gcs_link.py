@@ -460,6 +460,52 @@ async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
     ]
 
 
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path) -> None:
+    """A HEARTBEAT (decoded compiled) and a STATUSTEXT behind it in one datagram, for pymavlink:
+    the heartbeat is taken first, in arrival order, so a vehicle's first one pins it for the
+    text (not dropped as before its heartbeat), and a lost vehicle's, from a new address, moves
+    it there before the text is admitted (not dropped as a spoofer's). Taken with the states at
+    the end of the burst, the heartbeat came after the text in both cases."""
+    from gcs.core.mission import load_mission
+    from gcs.fleet import BEFORE_HEARTBEAT
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    port = free_udp_ports(1)
+    station = Station(
+        mission, Options(urls=[f"udpin://127.0.0.1:{port}"], log_dir=tmp_path, live=False)
+    )
+    flight = asyncio.create_task(station.run())
+    socks = []
+    for _ in range(2):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        socks.append(sock)
+    vehicle = station.fleet.by_sysid[1]
+
+    def text(words: bytes) -> bytes:
+        return raw_packet(mavlink.MAVLink_statustext_message(6, words), 1)
+
+    try:
+        await until(lambda: station.links, 10.0, "the link open")
+        socks[0].sendto(raw_packet(heartbeat(), 1) + text(b"first"), ("127.0.0.1", port))
+        await until(lambda: vehicle.statustexts, 5.0, "the text behind the first heartbeat")
+        vehicle.lost = True
+        socks[1].sendto(raw_packet(heartbeat(), 1) + text(b"moved"), ("127.0.0.1", port))
+        await until(lambda: len(vehicle.statustexts) == 2, 5.0, "the text behind the move")
+        assert [t for _, _, t in vehicle.statustexts] == ["first", "moved"]
+        assert station.routes[1][1] == socks[1].getsockname()
+        assert station.fleet.dropped_by_kind(BEFORE_HEARTBEAT) == 0
+        assert station.fleet.dropped_by_kind(SPOOFED) == 0
+    finally:
+        for sock in socks:
+            sock.close()
+        station._stop.set()
+        await asyncio.wait_for(flight, 10.0)
+
+
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
     """(message types, rejection reasons) of one datagram through ``codec``."""
     msgs, errors = codec.decode(packet)
@@ -704,8 +750,8 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
     heartbeats) go to on_states with pymavlink's values, bit for bit, in order; other wanted
     messages as pymavlink objects, in order; unwanted ones counted and kept in the tlog; a
     datagram with anything odd in it takes the pymavlink path whole and is reported as before.
-    (A burst's hot messages are handed on after its other messages, so the two kinds are each
-    in order, not interleaved.)"""
+    (A burst's states are handed on after its other messages, so each type is in order; the
+    types are not interleaved in arrival order.)"""
     port = free_port()
     got: list[tuple[str, int, int, list[float]]] = []
     arrived = asyncio.Event()
@@ -745,11 +791,19 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         reference = PeerCodec(255, 190)
         expected = [m for data in (*packets, bundle, packets[3]) for m in reference.decode(data)[0]]
         expected = [m for m in expected if m.get_type() in ids]
-        # Each kind in order: the hot ones (decoded compiled), the one beside the corrupt frame
-        # (pymavlink).
-        got = [g for g in got if g[3]] + [g for g in got if not g[3]]
-        assert [g[0] for g in got] == [m.get_type() for m in expected]
-        for (kind, sysid, compid, values), msg in zip(got, expected, strict=True):
+        # Each type in order: the hot ones (decoded compiled; a heartbeat in a burst with frames
+        # for pymavlink is handed on among them, ahead of the burst's states), and the state
+        # beside the corrupt frame (pymavlink), the last.
+        hot = [g for g in got if g[3]]
+        assert [g[0] for g in got if not g[3]] == [expected[-1].get_type()]
+        pairs = [(g, expected[-1]) for g in got if not g[3]]
+        for kind in ids:
+            of_kind = [m for m in expected[:-1] if m.get_type() == kind]
+            assert [g[0] for g in hot if g[0] == kind] == [kind] * len(of_kind)
+            pairs += zip([g for g in hot if g[0] == kind], of_kind, strict=True)
+        assert len(pairs) == len(got) == len(expected)
+        for (kind, sysid, compid, values), msg in pairs:
+            assert kind == msg.get_type()
             assert (sysid, compid) == (msg.get_srcSystem(), msg.get_srcComponent())
             if values:  # else a state in a datagram with a bad frame: on_message, from pymavlink
                 fields = [math.nan if f is None else getattr(msg, f) for f in HOT_FIELDS[kind]]

@@ -735,6 +735,19 @@ def _hot_burst(rows: list[tuple[int, Any, str]], t_ms: float) -> Any:
     return HotStates(ids, values)
 
 
+def _vehicle_mode(vehicle: Any) -> tuple[Any, ...]:
+    """What a heartbeat sets (the connection's commands queued on the first one included)."""
+    return (
+        vehicle.custom_mode,
+        vehicle.base_mode,
+        vehicle.system_status,
+        vehicle.heartbeat_at is None,
+        vehicle.lost,
+        vehicle._connected,
+        [p.label for p in vehicle._pending],
+    )
+
+
 def _pymavlink_heartbeat(sysid: int, kind: str, j: int) -> Any:
     compid, autopilot = HEARTBEAT_SENDER[kind]
     msg = mavlink.MAVLink_heartbeat_message(2, autopilot, 0x1D, j, 3, 3)
@@ -775,9 +788,10 @@ def test_a_burst_admitted_from_the_pinned_table_is_taken_as_one_by_one(
     """gcs.station keeps (system id, address) -> slot of every vehicle pinned there, so that a
     burst's hot rows are admitted in one lookup, and takes the burst's heartbeats the compiled
     way (Vehicle.take). Whatever heartbeats pin, lose and move the vehicles, it admits, drops
-    and counts the same rows, and leaves the same routes, state table and vehicle modes, as a
-    station admitting each state through Fleet.admit after the burst's heartbeats went through
-    pymavlink one by one (Station._on_message), as they did before they were hot."""
+    and counts the same rows, and leaves the same routes, state table and vehicles (mode,
+    armed, status, lost, connected, the commands queued), as a station admitting each state
+    through Fleet.admit after the burst's heartbeats went through pymavlink one by one
+    (Station._on_message), as they did before they were hot (ahead of the burst's states)."""
     from gcs.mavlink.fastcodec import HotStates
     from gcs.mavlink.link import Link
     from gcs.mavlink.urls import parse_url
@@ -811,11 +825,7 @@ def test_a_burst_admitted_from_the_pinned_table_is_taken_as_one_by_one(
         assert cached.routes == uncached.routes and cached.fleet.paths == uncached.fleet.paths
         np.testing.assert_array_equal(cached.fleet.states.p, uncached.fleet.states.p)
         for a, b in zip(cached.fleet.vehicles, uncached.fleet.vehicles, strict=True):
-            assert (a.custom_mode, a.base_mode, a.heartbeat_at is None) == (
-                b.custom_mode,
-                b.base_mode,
-                b.heartbeat_at is None,
-            )
+            assert _vehicle_mode(a) == _vehicle_mode(b)
         assert cached.clock.vehicle_s == uncached.clock.vehicle_s or (
             math.isnan(cached.clock.vehicle_s) and math.isnan(uncached.clock.vehicle_s)
         )

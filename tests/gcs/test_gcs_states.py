@@ -105,9 +105,10 @@ def test_the_burst_screen_refuses_what_the_checks_refuse() -> None:
     for start, position, velocity, taken in cases:
         fleet = fleets()[0]
         first = np.array([[0.0, *start, 0.0, 0.0, 0.0, math.nan]])
-        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), np.ones(1), first, 0.0)
+        one, lpn = np.array([0]), np.array([LOCAL_POSITION_NED])
+        fleet.take_states(one, lpn, np.ones(1, dtype=np.int64), first, 0.0)
         values = np.array([[0.0, *position, *velocity, math.nan]])
-        fleet.take_states(np.array([0]), np.array([LOCAL_POSITION_NED]), np.ones(1), values, 0.02)
+        fleet.take_states(one, lpn, np.ones(1, dtype=np.int64), values, 0.02)
         vehicle = fleet.slots[0]
         assert vehicle is not None
         assert (vehicle.position_at == 0.02) == taken, (position, velocity)
