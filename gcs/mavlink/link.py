@@ -167,18 +167,16 @@ class Link:
         On a fast link (a wanted set and ``on_states``, no key, datagrams) the burst is split and
         checked in one compiled call (:func:`gcs.mavlink.fastcodec.decode_datagrams`), where the
         socket put it. In a clean datagram (every frame valid and unsigned: every datagram of a
-        healthy link) the wanted hot messages are collected for one ``on_states`` call at the
-        end of the burst, without a message object; the other wanted messages go through
-        pymavlink as they come; the rest nowhere: counted and kept in the tlog. Any other
-        datagram is left to pymavlink whole, so that anything odd is decoded, counted and logged
-        exactly as on a link without this path. In a burst with anything for pymavlink, each
-        HEARTBEAT goes to ``on_states`` on its own, in arrival order with those (a heartbeat pins
-        its vehicle to its path, or follows a lost one to a new path, and the messages behind it
-        are admitted by that). (So within one burst a vehicle's states and health are taken
-        after its other messages, and the tlog has the clean datagrams' frames before the odd
-        datagrams': a burst is one wake-up's worth, a few milliseconds at most.) Per frame,
-        Python runs only for the wanted messages that are not hot, for odd datagrams and for
-        heartbeats among them."""
+        healthy link) the wanted hot messages are collected for one ``on_states`` call, without
+        a message object, made first; then the other wanted messages go through pymavlink in
+        arrival order; the rest nowhere: counted and kept in the tlog. Any other datagram is
+        left to pymavlink whole, in arrival order with those, so that anything odd is decoded,
+        counted and logged exactly as on a link without this path. (So within one burst a
+        vehicle's hot messages are taken before its other messages: a HEARTBEAT, which pins its
+        vehicle to its path or follows a lost one to a new path, before the messages behind it
+        that this admits. The tlog has the clean datagrams' frames before the odd datagrams'. A
+        burst is one wake-up's worth, a few milliseconds at most.) Per frame, Python runs only
+        for the wanted messages that are not hot and for odd datagrams."""
         if not self._fast:
             for data, addr in burst:
                 self.received_bytes(data, addr)
@@ -200,31 +198,23 @@ class Link:
         # Each peer looked up (and kept heard) once a burst.
         peers = dict.fromkeys(itertools.compress(addrs, clean.tolist()))
         codecs = {addr: self._codec(addr) for addr in peers}
+        taken = ok[hot.frame] & listed[hot.frame]
+        if taken.any():  # first: a heartbeat pins its vehicle for the messages behind it
+            sources = found.datagram[hot.frame[taken]].tolist()
+            self.on_states(self, hot.select(taken), [addrs[d] for d in sources])
         # In arrival order: a datagram with anything odd in it whole, the slow frames one by one.
         odd = [(d, -1) for d in np.flatnonzero(~clean).tolist()]
         slow_frames = np.flatnonzero(slow)
         odd += zip(found.datagram[slow_frames].tolist(), slow_frames.tolist(), strict=True)
-        taken = ok[hot.frame] & listed[hot.frame]
-        beats: dict[int, int] = {}  # frame -> hot row
-        if odd:  # a heartbeat pins its vehicle (or follows it) for the messages behind it
-            rows = np.flatnonzero(taken & (hot.kind == fastcodec.HEARTBEAT))
-            taken[rows] = False
-            beats = dict(zip(hot.frame[rows].tolist(), rows.tolist(), strict=True))
-            odd += zip(found.datagram[hot.frame[rows]].tolist(), beats, strict=True)
         for d, c in sorted(odd):
             addr = addrs[d]
             if c < 0:
                 data = burst[d][0]
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
-            elif c in beats:
-                self.on_states(self, hot.select(np.array([beats[c]])), [addr])
             else:
                 start, length = int(frames.offset[c]), int(frames.length[c])
                 packet = burst.span(start, start + length)
                 self._hand_on(*codecs[addr].decode(packet), addr, length, logged=True)
-        if taken.any():
-            sources = found.datagram[hot.frame[taken]].tolist()
-            self.on_states(self, hot.select(taken), [addrs[d] for d in sources])
 
     def _hand_on(
         self,

@@ -466,8 +466,8 @@ async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path
     """A HEARTBEAT (decoded compiled) and a STATUSTEXT behind it in one datagram, for pymavlink:
     the heartbeat is taken first, in arrival order, so a vehicle's first one pins it for the
     text (not dropped as before its heartbeat), and a lost vehicle's, from a new address, moves
-    it there before the text is admitted (not dropped as a spoofer's). Taken with the states at
-    the end of the burst, the heartbeat came after the text in both cases."""
+    it there before the text is admitted (not dropped as a spoofer's). Handed on after the
+    burst's frames for pymavlink, the heartbeat came after the text in both cases."""
     from gcs.core.mission import load_mission
     from gcs.fleet import BEFORE_HEARTBEAT
     from gcs.station import Options, Station
@@ -750,8 +750,8 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
     heartbeats) go to on_states with pymavlink's values, bit for bit, in order; other wanted
     messages as pymavlink objects, in order; unwanted ones counted and kept in the tlog; a
     datagram with anything odd in it takes the pymavlink path whole and is reported as before.
-    (A burst's states are handed on after its other messages, so each type is in order; the
-    types are not interleaved in arrival order.)"""
+    (A burst's hot messages are handed on before its other messages, so each type is in order;
+    the types are not interleaved in arrival order.)"""
     port = free_port()
     got: list[tuple[str, int, int, list[float]]] = []
     arrived = asyncio.Event()
@@ -791,9 +791,9 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         reference = PeerCodec(255, 190)
         expected = [m for data in (*packets, bundle, packets[3]) for m in reference.decode(data)[0]]
         expected = [m for m in expected if m.get_type() in ids]
-        # Each type in order: the hot ones (decoded compiled; a heartbeat in a burst with frames
-        # for pymavlink is handed on among them, ahead of the burst's states), and the state
-        # beside the corrupt frame (pymavlink), the last.
+        # Each type in order: the hot ones (decoded compiled, each burst's handed on ahead of
+        # its frames for pymavlink), and the state beside the corrupt frame (pymavlink), the
+        # last.
         hot = [g for g in got if g[3]]
         assert [g[0] for g in got if not g[3]] == [expected[-1].get_type()]
         pairs = [(g, expected[-1]) for g in got if not g[3]]
