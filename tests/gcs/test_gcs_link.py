@@ -4,11 +4,14 @@ codec's checks on real pymavlink packets, and what a link logs of them)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
 import socket
+from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -368,6 +371,36 @@ async def test_global_position_is_read_until_every_vehicle_has_a_better_origin(
     assert kinds.count("GLOBAL_POSITION_INT") == 2 * mission.n + 1  # every one kept
 
 
+@contextlib.asynccontextmanager
+async def tetrahedron_station(
+    tmp_path: Path, peers: int
+) -> AsyncIterator[tuple[Any, int, list[socket.socket]]]:
+    """A station flying missions/tetrahedron.toml from one udpin link (its link open), its port,
+    and ``peers`` sockets on 127.0.0.1 to play its vehicles; stopped and closed after."""
+    from gcs.core.mission import load_mission
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    port = free_udp_ports(1)
+    station = Station(
+        mission, Options(urls=[f"udpin://127.0.0.1:{port}"], log_dir=tmp_path, live=False)
+    )
+    flight = asyncio.create_task(station.run())
+    socks = []
+    try:
+        for _ in range(peers):
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.bind(("127.0.0.1", 0))
+            socks.append(sock)
+        await until(lambda: station.links, 10.0, "the link open")
+        yield station, port, socks
+    finally:
+        for sock in socks:
+            sock.close()
+        station._stop.set()
+        await asyncio.wait_for(flight, 10.0)
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
 async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same(
@@ -379,21 +412,6 @@ async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
     with the same mode, armed state, pre-arm state, landed state and notices (a camera's
     heartbeat on their system id changes nothing); a spoofer's health and heartbeat, the
     compiled way, are dropped and counted."""
-    from gcs.core.mission import load_mission
-    from gcs.station import Options, Station
-
-    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
-    port = free_udp_ports(1)
-    station = Station(
-        mission, Options(urls=[f"udpin://127.0.0.1:{port}"], log_dir=tmp_path, live=False)
-    )
-    flight = asyncio.create_task(station.run())
-    socks = []
-    for _ in range(3):
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", 0))
-        socks.append(sock)
-    fast, slow = station.fleet.by_sysid[1], station.fleet.by_sysid[2]
     corrupt = bytearray(raw_packet(highres_imu(), 2))
     corrupt[-1] ^= 0xFF
 
@@ -410,8 +428,8 @@ async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
         return mavlink.MAVLink_sys_status_message(present, present, health, *[0] * 10)
 
     prearm, landed = px4.SYS_STATUS_PREARM_CHECK, mavlink.MAVLink_extended_sys_state_message
-    try:
-        await until(lambda: station.links, 10.0, "the link open")
+    async with tetrahedron_station(tmp_path, 3) as (station, port, socks):
+        fast, slow = station.fleet.by_sysid[1], station.fleet.by_sysid[2]
         link = station.links[0]
         send(heartbeat())
         await until(lambda: fast.heartbeat_at and slow.heartbeat_at, 5.0, "heartbeats")
@@ -441,11 +459,6 @@ async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
                 f"{msg.get_type()} taken both ways",
             )
         assert fast.prearm_ok is False and link.malformed == len(steps) + 1
-    finally:
-        for sock in socks:
-            sock.close()
-        station._stop.set()
-        await asyncio.wait_for(flight, 10.0)
     lines = (tmp_path / "events.log").read_text().splitlines()
     notes = {
         k: [line.split(f"vehicle {k}: ")[1] for line in lines if f"vehicle {k}: " in line]
@@ -464,32 +477,18 @@ async def test_status_decoded_compiled_or_by_pymavlink_leaves_a_vehicle_the_same
 @pytest.mark.timeout(30)
 async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path) -> None:
     """A HEARTBEAT (decoded compiled) and a STATUSTEXT behind it in one datagram, for pymavlink:
-    the heartbeat is taken first, in arrival order, so a vehicle's first one pins it for the
-    text (not dropped as before its heartbeat), and a lost vehicle's, from a new address, moves
-    it there before the text is admitted (not dropped as a spoofer's). Handed on after the
-    burst's frames for pymavlink, the heartbeat came after the text in both cases."""
-    from gcs.core.mission import load_mission
+    the heartbeat is taken first (a burst's hot messages go before its frames for pymavlink),
+    so a vehicle's first one pins it for the text (not dropped as before its heartbeat), and a
+    lost vehicle's, from a new address, moves it there before the text is admitted (not dropped
+    as a spoofer's). Handed on after the burst's frames for pymavlink, the heartbeat came after
+    the text in both cases."""
     from gcs.fleet import BEFORE_HEARTBEAT
-    from gcs.station import Options, Station
-
-    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
-    port = free_udp_ports(1)
-    station = Station(
-        mission, Options(urls=[f"udpin://127.0.0.1:{port}"], log_dir=tmp_path, live=False)
-    )
-    flight = asyncio.create_task(station.run())
-    socks = []
-    for _ in range(2):
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", 0))
-        socks.append(sock)
-    vehicle = station.fleet.by_sysid[1]
 
     def text(words: bytes) -> bytes:
         return raw_packet(mavlink.MAVLink_statustext_message(6, words), 1)
 
-    try:
-        await until(lambda: station.links, 10.0, "the link open")
+    async with tetrahedron_station(tmp_path, 2) as (station, port, socks):
+        vehicle = station.fleet.by_sysid[1]
         socks[0].sendto(raw_packet(heartbeat(), 1) + text(b"first"), ("127.0.0.1", port))
         await until(lambda: vehicle.statustexts, 5.0, "the text behind the first heartbeat")
         vehicle.lost = True
@@ -499,11 +498,6 @@ async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path
         assert station.routes[1][1] == socks[1].getsockname()
         assert station.fleet.dropped_by_kind(BEFORE_HEARTBEAT) == 0
         assert station.fleet.dropped_by_kind(SPOOFED) == 0
-    finally:
-        for sock in socks:
-            sock.close()
-        station._stop.set()
-        await asyncio.wait_for(flight, 10.0)
 
 
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
