@@ -171,12 +171,15 @@ class Link:
         a message object, made first; then the other wanted messages go through pymavlink in
         arrival order; the rest nowhere: counted and kept in the tlog. Any other datagram is
         left to pymavlink whole, in arrival order with those, so that anything odd is decoded,
-        counted and logged exactly as on a link without this path. (So within one burst a
+        counted and logged exactly as on a link without this path. So within one burst a
         vehicle's hot messages are taken before its other messages: a HEARTBEAT, which pins its
         vehicle to its path or follows a lost one to a new path, before the messages behind it
-        that this admits. The tlog has the clean datagrams' frames before the odd datagrams'. A
-        burst is one wake-up's worth, a few milliseconds at most.) Per frame, Python runs only
-        for the wanted messages that are not hot and for odd datagrams."""
+        that this admits. A burst in which an odd datagram holds a heartbeat hands every
+        heartbeat on in arrival order with the pymavlink frames, and its other hot rows after
+        them. (The tlog has the clean datagrams' frames before the odd datagrams'. A burst is
+        one wake-up's or one paced read's worth: at most a control period, or a backlog.) Per
+        frame, Python runs only for the wanted messages that are not hot and for odd
+        datagrams."""
         if not self._fast:
             for data, addr in burst:
                 self.received_bytes(data, addr)
@@ -199,22 +202,44 @@ class Link:
         peers = dict.fromkeys(itertools.compress(addrs, clean.tolist()))
         codecs = {addr: self._codec(addr) for addr in peers}
         taken = ok[hot.frame] & listed[hot.frame]
-        if taken.any():  # first: a heartbeat pins its vehicle for the messages behind it
-            sources = found.datagram[hot.frame[taken]].tolist()
-            self.on_states(self, hot.select(taken), [addrs[d] for d in sources])
         # In arrival order: a datagram with anything odd in it whole, the slow frames one by one.
         odd = [(d, -1) for d in np.flatnonzero(~clean).tolist()]
         slow_frames = np.flatnonzero(slow)
         odd += zip(found.datagram[slow_frames].tolist(), slow_frames.tolist(), strict=True)
+        beats: dict[int, int] = {}  # frame -> hot row, of heartbeats handed on in that order
+        beat = frames.msgid == fastcodec.HEARTBEAT
+        # An odd datagram that holds a heartbeat (rare: PX4 sends a message a datagram) may pin
+        # its vehicle for the clean rows behind it: then every heartbeat goes in arrival order,
+        # and the burst's other hot rows after them all.
+        late = bool(odd) and bool((beat & ~ok & (frames.status == fastcodec.OK)).any())
+        if late:
+            rows = np.flatnonzero(taken & beat[hot.frame])
+            taken[rows] = False
+            beats = dict(zip(hot.frame[rows].tolist(), rows.tolist(), strict=True))
+            odd += zip(found.datagram[hot.frame[rows]].tolist(), beats, strict=True)
+        if not late and taken.any():  # first: a heartbeat pins its vehicle for what follows
+            self._hand_on_hot(hot.select(taken), found.datagram, addrs)
         for d, c in sorted(odd):
             addr = addrs[d]
             if c < 0:
                 data = burst[d][0]
                 self._hand_on(*self._codec(addr).decode(data), addr, len(data))
+            elif c in beats:
+                self.on_states(self, hot.select(np.array([beats[c]])), [addr])
             else:
                 start, length = int(frames.offset[c]), int(frames.length[c])
                 packet = burst.span(start, start + length)
                 self._hand_on(*codecs[addr].decode(packet), addr, length, logged=True)
+        if late and taken.any():
+            self._hand_on_hot(hot.select(taken), found.datagram, addrs)
+
+    def _hand_on_hot(
+        self, hot: fastcodec.HotStates, datagram: np.ndarray, addrs: list[Addr]
+    ) -> None:
+        """``on_states`` of hot rows, each with the address of its datagram."""
+        assert self.on_states is not None
+        sources = datagram[hot.frame].tolist()
+        self.on_states(self, hot, [addrs[d] for d in sources])
 
     def _hand_on(
         self,

@@ -500,6 +500,37 @@ async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path
         assert station.fleet.dropped_by_kind(SPOOFED) == 0
 
 
+def test_a_heartbeat_beside_a_bad_frame_admits_the_states_behind_it() -> None:
+    """A HEARTBEAT in a datagram with a corrupt frame (pymavlink's, whole) and a clean state
+    behind it in the same burst (decoded compiled): the heartbeat is taken first, so a first one
+    pins its vehicle for the state (not dropped as before its heartbeat) and a lost vehicle's
+    from a new address moves it there (the state not dropped as a spoofer's). Handed on first,
+    the clean state came before the heartbeat in both cases."""
+    from gcs.core.mission import load_mission
+    from gcs.fleet import BEFORE_HEARTBEAT
+    from gcs.mavlink.burst import Burst
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    station = Station(mission, Options(live=False))
+    url = parse_url("udpin://127.0.0.1:14550")  # never opened: bursts fed directly
+    link = Link(url, station._on_message, wanted=station.wanted, on_states=station._on_states)
+    station.links.append(link)
+    corrupt = bytearray(raw_packet(highres_imu(), 1))
+    corrupt[-1] ^= 0xFF
+    vehicle = station.fleet.by_sysid[1]
+    for x, addr in ((1.0, ("127.0.0.1", 20001)), (1.5, ("127.0.0.1", 20002))):
+        lpn = mavlink.MAVLink_local_position_ned_message(100, x, 2.0, -3.0, 0.0, 0.0, 0.0)
+        odd = raw_packet(heartbeat(), 1) + bytes(corrupt)
+        link.received_datagrams(Burst.of([(odd, addr), (raw_packet(lpn, 1), addr)]))
+        assert station.routes[1][1] == addr
+        assert vehicle.position_ned.tolist() == [x, 2.0, -3.0]
+        vehicle.lost = True
+    assert station.fleet.dropped_by_kind(BEFORE_HEARTBEAT) == 0
+    assert station.fleet.dropped_by_kind(SPOOFED) == 0
+    assert link.malformed == 2
+
+
 def kinds(codec: PeerCodec, packet: bytes) -> tuple[list[str], list[str]]:
     """(message types, rejection reasons) of one datagram through ``codec``."""
     msgs, errors = codec.decode(packet)
