@@ -23,7 +23,7 @@ import numpy as np
 
 from gcs import inputs, placement
 from gcs.core import frames
-from gcs.mavlink import px4
+from gcs.mavlink import fastcodec, px4
 from gcs.mavlink.codec import Addr
 from gcs.states import StateTable
 from gcs.vehicle import CommandBudget, Streams, Vehicle
@@ -96,6 +96,9 @@ class Fleet:
         self.dropped: Counter[tuple[Addr, str]] = Counter()
         self.repinned: list[str] = []  # notices of vehicles pinned again, for the operator
         self._params: tuple[int, dict[str, np.ndarray]] | None = None
+        # Every vehicle's (Fleet.poll reads them for all at once).
+        self._lost_after_s = vehicle_kw.get("lost_after_s", Vehicle.lost_after_s)
+        self._stale_after_s = vehicle_kw.get("stale_after_s", Vehicle.stale_after_s)
 
     def _add(self, sysid: int, slot: int) -> Vehicle:
         vehicle = Vehicle(sysid, slot, states=self.states, row=slot, **self._vehicle_kw)
@@ -161,6 +164,30 @@ class Fleet:
             self._params = (read, table)
         return self._params[1]
 
+    def poll(self, now: float) -> None:
+        """:meth:`Vehicle.poll` for each vehicle, in slot order, that it would change at ``now``:
+        one :attr:`Vehicle.busy`, or silent for lost_after_s, or whose state is older than
+        stale_after_s. The last two are read off the state table for all at once, where a
+        call per vehicle cost 0.3 ms a tick at 254 vehicles."""
+        table = self.states
+        silent = ~table.lost & ~(now - table.heard_at <= self._lost_after_s)  # NaN: never heard
+        age = now - np.minimum(table.p_at, table.eta_at)
+        aging = ~table.stale & (age > self._stale_after_s)  # NaN: no state yet
+        due = set(np.flatnonzero(silent | aging).tolist())
+        for slot, vehicle in enumerate(self.slots):
+            if vehicle is not None and (slot in due or vehicle.busy):
+                vehicle.poll(now)
+
+    def heard(self, slots: np.ndarray, now: float) -> list[int]:
+        """:meth:`Vehicle.heard` of the vehicles in ``slots`` (distinct) at ``now``, at once;
+        returns the slots of those that were lost (each has its notice: link back)."""
+        table = self.states
+        table.heard_at[slots] = now
+        back = slots[table.lost[slots]].tolist()
+        for slot in back:
+            self.vehicle(slot).heard(now)
+        return back
+
     def take_states(
         self,
         slots: np.ndarray,
@@ -168,21 +195,30 @@ class Fleet:
         compids: np.ndarray,
         values: np.ndarray,
         now: float,
-    ) -> None:
+    ) -> list[int]:
         """A burst of hot states (:mod:`gcs.mavlink.fastcodec`'s rows: message id ``kinds``, from
         components ``compids``, ``values`` (k, 8)) for the vehicles in ``slots``, in arrival
         order, taken as each vehicle's :meth:`Vehicle.take` would take them one by one (the
         vehicles were heard already): :meth:`gcs.states.StateTable.take` writes the plausible
         ones in one compiled call; what it leaves goes through ``take``, which counts and names
-        what it refuses."""
+        what it refuses. Returns the slots of the vehicles that may have news
+        (:meth:`Vehicle.has_news`): those a value was refused of, or fresh again."""
         left = self.states.take(slots, kinds, values, now, self.max_position_m)
+        news: list[int] = []
         if left.any():
             for k in np.flatnonzero(left).tolist():
-                vehicle = self.vehicle(int(slots[k]))
-                vehicle.take(int(kinds[k]), int(compids[k]), values[k].tolist(), now)
+                slot = int(slots[k])
+                self.vehicle(slot).take(int(kinds[k]), int(compids[k]), values[k].tolist(), now)
+                news.append(slot)
         if self.states.stale[slots].any():
-            for k in set(slots[~left].tolist()):
-                self.vehicle(k).refresh(now)
+            # Fresh again by a state written (a row of a message it never takes leaves it).
+            taken = ~left & (
+                (kinds == fastcodec.LOCAL_POSITION_NED) | (kinds == fastcodec.ATTITUDE)
+            )
+            for slot in set(slots[taken].tolist()):
+                self.vehicle(slot).refresh(now)
+                news.append(slot)
+        return news
 
     def vehicle(self, slot: int) -> Vehicle:
         """The vehicle in ``slot`` (one that has one)."""

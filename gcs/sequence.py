@@ -256,8 +256,7 @@ class Sequence:
         """Advance the sequence to ``now`` and queue every vehicle's messages for this tick."""
         if self.fleet.command_budget is not None:
             self.fleet.command_budget.refill()  # the commands held back go first, in slot order
-        for vehicle in self.fleet.vehicles:
-            vehicle.poll(now)
+        self.fleet.poll(now)
         state = self.fleet.state(now)
         if self.phase_since is None:
             self.phase_since = now

@@ -1,4 +1,5 @@
-"""The fleet's latest accepted states as arrays, one row per slot: what the law reads.
+"""The fleet's latest accepted states as arrays, one row per slot: what the law reads, and
+when each vehicle was last heard and whether it is lost (what the fleet polls for all at once).
 
 Each :class:`gcs.vehicle.Vehicle` reads and writes its own row (``position_ned`` and the rest
 are views of it), so a message decoded by pymavlink lands here exactly as before; the receive
@@ -30,6 +31,10 @@ class StateTable:
     eta_at: np.ndarray  # (n,) GCS time the attitude was taken (s), NaN before
     stale: np.ndarray  # (n,) bool: older than the vehicle's stale_after_s (Vehicle.poll)
     jumping: np.ndarray  # (n,) bool: confirming a position jump (Vehicle._reachable)
+    # The link's side, beside the states for the same reason (gcs.fleet.Fleet.poll and heard
+    # read them for every vehicle at once):
+    heard_at: np.ndarray  # (n,) GCS time anything last came from it (s), NaN before
+    lost: np.ndarray  # (n,) bool: silent for its lost_after_s (Vehicle.poll)
 
     @classmethod
     def empty(cls, n: int) -> StateTable:
@@ -41,6 +46,8 @@ class StateTable:
             np.full(n, np.nan),
             np.full(n, np.nan),
             np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=bool),
+            np.full(n, np.nan),
             np.zeros(n, dtype=bool),
         )
 

@@ -233,12 +233,11 @@ class Station:
         self.clock.observe_many(hot.values[:, 0])
         now = self.clock.now()
         heard = np.flatnonzero(np.bincount(slots, minlength=self.fleet.n))  # np.unique: 8x as long
-        vehicles = [self.fleet.vehicle(k) for k in heard.tolist()]
-        for vehicle in vehicles:
-            vehicle.heard(now)
-        self.fleet.take_states(slots, hot.kind, hot.compid, hot.values, now)
-        for vehicle in vehicles:
-            if vehicle.has_news():  # rarely (a state refused, fresh again): 25,000 a second
+        news = self.fleet.heard(heard, now)
+        news += self.fleet.take_states(slots, hot.kind, hot.compid, hot.values, now)
+        for slot in sorted(set(news)):  # rarely any (a state refused, fresh again, link back)
+            vehicle = self.fleet.vehicle(slot)
+            if vehicle.has_news():
                 self._flush_vehicle(vehicle)
 
     def _pinned_slots(self, link: Link, hot: HotStates, addrs: list[Addr]) -> np.ndarray:

@@ -137,7 +137,6 @@ class Vehicle:
     max_position_m: float = inputs.MAX_POSITION_M  # inputs.position_bound of the mission's fence
 
     # Decoded state (None until first heard).
-    last_heard: float | None = None
     heartbeat_at: float | None = None
     custom_mode: int | None = None
     base_mode: int = 0
@@ -163,7 +162,6 @@ class Vehicle:
     # What the GCS decided about it.
     commanded: bool = False
     released: bool = False
-    lost: bool = False  # silent for lost_after_s (any phase); cleared when heard again
     lost_events: int = 0
     stale_events: int = 0
 
@@ -198,6 +196,21 @@ class Vehicle:
     def attitude_at(self) -> float | None:
         t = float(self.states.eta_at[self.row])
         return None if math.isnan(t) else t
+
+    @property
+    def last_heard(self) -> float | None:
+        """GCS time anything last came from it, None before."""
+        t = float(self.states.heard_at[self.row])
+        return None if math.isnan(t) else t
+
+    @property
+    def lost(self) -> bool:
+        """Silent for lost_after_s (any phase); cleared when heard again."""
+        return bool(self.states.lost[self.row])
+
+    @lost.setter
+    def lost(self, value: bool) -> None:
+        self.states.lost[self.row] = value
 
     @property
     def stale(self) -> bool:
@@ -285,7 +298,7 @@ class Vehicle:
 
     def heard(self, now: float) -> None:
         """Anything at all came from it (its link is alive)."""
-        self.last_heard = now
+        self.states.heard_at[self.row] = now
         if self.lost:
             self.lost = False
             self._note("info", "link back")
@@ -640,8 +653,15 @@ class Vehicle:
         """Queue a message that needs no ACK (setpoints)."""
         self._outbox.append(msg)
 
+    @property
+    def busy(self) -> bool:
+        """Whether :meth:`poll` has work besides the link's and the state's age: commands
+        awaiting their ACK or a place in the window, or parameters still to read."""
+        return bool(self._pending) or (self._connected and len(self.params) < len(px4.READ_PARAMS))
+
     def poll(self, now: float) -> None:
-        """Time passes: retry unanswered commands and the hover-thrust read, track staleness."""
+        """Time passes: retry unanswered commands and the hover-thrust read, track staleness
+        (a fleet's vehicles all at once: gcs.fleet.Fleet.poll)."""
         for pending in list(self._pending) if self._pending else ():
             if pending.sent_at is None or now - pending.sent_at < self.command_timeout_s:
                 continue

@@ -5,14 +5,18 @@ refusals counted and named, the same jump confirmations, for any burst."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import inputs
 from gcs.fleet import Fleet
-from gcs.mavlink.fastcodec import ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED
+from gcs.mavlink import px4
+from gcs.mavlink.codec import GCS_SYSTEM_ID
+from gcs.mavlink.fastcodec import ATTITUDE, ATTITUDE_QUATERNION, HEARTBEAT, LOCAL_POSITION_NED
 
 N = 4
 BOUND = 1500.0  # a mission's position bound (inputs.position_bound): refusals at 1e9, not 2e5
@@ -71,9 +75,12 @@ def test_a_burst_takes_what_one_by_one_takes(
         slots = np.array([s for s, _, _ in burst])
         kinds = np.array([kind for _, kind, _ in burst])
         values = np.array([v for _, _, v in burst])
-        for vehicle in burst_fleet.vehicles:
-            vehicle.heard(now)
-        burst_fleet.take_states(slots, kinds, np.ones_like(kinds), values, now)
+        if k % 5 == 4:  # as a silence of a while would leave it
+            for f in (burst_fleet, single_fleet):
+                f.vehicle(k % N).lost = f.vehicle((k + 1) % N).stale = True
+        news = burst_fleet.heard(np.unique(slots), now)
+        news += burst_fleet.take_states(slots, kinds, np.ones_like(kinds), values, now)
+        assert {v.slot for v in burst_fleet.vehicles if v.has_news()} <= set(news)
         for slot, kind, v in burst:
             vehicle = single_fleet.slots[slot]
             assert vehicle is not None
@@ -85,7 +92,8 @@ def test_a_burst_takes_what_one_by_one_takes(
             assert (a.position_at, a.attitude_at) == (b.position_at, b.attitude_at)
             assert a.rejected == b.rejected
             assert a._jump == b._jump
-            assert [str(n) for n in a.drain()[1]] == [str(n) for n in b.drain()[1]]
+            # Within one burst the burst form tells its refusals before "fresh again".
+            assert sorted(map(str, a.drain()[1])) == sorted(map(str, b.drain()[1]))
 
 
 def test_the_burst_screen_refuses_what_the_checks_refuse() -> None:
@@ -113,3 +121,79 @@ def test_the_burst_screen_refuses_what_the_checks_refuse() -> None:
         assert vehicle is not None
         assert (vehicle.position_at == 0.02) == taken, (position, velocity)
         assert sum(vehicle.rejected.values()) == (0 if taken else 1), (position, velocity)
+
+
+# What happens to a fleet between two polls: time passes (s), a vehicle is heard (anything, or
+# a heartbeat, which connects it and queues its requests), its state comes in, a command to it
+# is answered, one of its parameters is read.
+PX4_HEARTBEAT = [0.0, 0.0, 2.0, px4.MAV_AUTOPILOT_PX4, 0.0, 3.0, 3.0, math.nan]  # fastcodec's
+STILL = np.array([[0.0] * 8])  # a state at the origin, still and level
+GCS = mavlink.MAVLink(None, GCS_SYSTEM_ID, 190)  # packs what a vehicle is sent, to compare
+EVENTS = st.lists(
+    st.one_of(
+        st.tuples(st.just("time"), st.sampled_from([0.02, 0.3, 0.6, 1.1, 3.5])),
+        st.tuples(
+            st.sampled_from(["heard", "heartbeat", "state", "ack", "param"]), st.integers(0, N - 1)
+        ),
+    ),
+    min_size=1,
+    max_size=60,
+)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, database=None)
+@given(events=EVENTS)
+def test_the_fleets_poll_does_what_each_vehicles_poll_does(
+    events: list[tuple[str, float]],
+) -> None:
+    """Fleet.poll (the vehicles it finds due on the state table) against Vehicle.poll of every
+    vehicle: the same lost and stale vehicles, notices, retries and requests, after any story
+    of silences, heartbeats, states, ACKs and parameters. Fails with either check of
+    Fleet.poll left out (the silent, the aging, the busy)."""
+    fleet, each = fleets()
+    sent: dict[tuple[int, int], list[Any]] = {}  # (fleet, slot) -> what it was sent, unanswered
+    now = 0.0
+    for what, arg in events:
+        if what == "time":
+            now += arg
+            fleet.poll(now)
+            for vehicle in each.vehicles:
+                vehicle.poll(now)
+        for f, which in ((fleet, 0), (each, 1)):
+            if what == "time":
+                continue
+            slot = int(arg)
+            vehicle, unanswered = f.vehicle(slot), sent.setdefault((which, slot), [])
+            if what in ("heard", "heartbeat", "state"):
+                f.heard(np.array([slot]), now)
+            if what == "heartbeat":
+                vehicle.take(HEARTBEAT, 1, PX4_HEARTBEAT, now)
+            elif what == "state":
+                for kind in (LOCAL_POSITION_NED, ATTITUDE):
+                    f.take_states(np.array([slot]), np.array([kind]), np.ones(1), STILL, now)
+            elif what == "ack":  # every command it was sent, answered
+                for sent_msg in [m for m in unanswered if m.get_type() == "COMMAND_LONG"]:
+                    unanswered.remove(sent_msg)
+                    ack = mavlink.MAVLink_command_ack_message(sent_msg.command, 0)
+                    ack.target_system = GCS_SYSTEM_ID
+                    vehicle.handle(ack, now)
+            elif what == "param":  # every parameter it was asked for, read
+                for sent_msg in [m for m in unanswered if m.get_type() == "PARAM_REQUEST_READ"]:
+                    unanswered.remove(sent_msg)
+                    name = sent_msg.param_id
+                    default = px4.PARAM_DEFAULTS[name][1]
+                    value = mavlink.MAVLink_param_value_message(name.encode(), default, 9, 1, 0)
+                    vehicle.handle(value, now)
+        for a, b in zip(fleet.vehicles, each.vehicles, strict=True):
+            assert (a.lost, a.stale, a.lost_events, a.stale_events, a.last_heard) == (
+                b.lost,
+                b.stale,
+                b.lost_events,
+                b.stale_events,
+                b.last_heard,
+            )
+            (to_a, notes_a), (to_b, notes_b) = a.drain(), b.drain()
+            assert [m.pack(GCS) for m in to_a] == [m.pack(GCS) for m in to_b]
+            assert [str(n) for n in notes_a] == [str(n) for n in notes_b]
+            sent[(0, a.slot)] = sent.get((0, a.slot), []) + to_a
+            sent[(1, b.slot)] = sent.get((1, b.slot), []) + to_b
