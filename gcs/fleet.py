@@ -83,6 +83,7 @@ class Fleet:
         self.max_position_m = vehicle_kw.get("max_position_m", inputs.MAX_POSITION_M)
         self.command_budget = vehicle_kw.get("command_budget")  # one, shared by every vehicle
         self.slots: list[Vehicle | None] = [None] * n
+        self.slot_sysids = np.zeros(n, dtype=np.int64)  # each slot's system id, 0 while empty
         self.states = StateTable.empty(n)  # every vehicle's row, by slot
         self.by_sysid: dict[int, Vehicle] = {}
         self.discovery = sysids is None
@@ -103,6 +104,7 @@ class Fleet:
     def _add(self, sysid: int, slot: int) -> Vehicle:
         vehicle = Vehicle(sysid, slot, states=self.states, row=slot, **self._vehicle_kw)
         self.slots[slot] = vehicle
+        self.slot_sysids[slot] = sysid
         self.by_sysid[sysid] = vehicle
         return vehicle
 

@@ -665,7 +665,7 @@ class Sequence:
     # ------------------------------------------------------------------ sending
     def _present(self) -> np.ndarray:
         """Slots with a vehicle (all but discovery's still empty ones)."""
-        return np.array([v is not None for v in self.fleet.slots])
+        return self.fleet.slot_sysids > 0
 
     def _commanded(self) -> np.ndarray:
         return np.array([v is not None and v.commanded for v in self.fleet.slots])
@@ -703,11 +703,10 @@ class Sequence:
                 accel, attitude[2], self.guard.mass, self.g
             )
         sent = self._present() & mask
-        chosen = [v for v, m in zip(self.fleet.slots, sent, strict=True) if v is not None and m]
-        hover = np.array([_hover(v) for v in chosen])
+        params = setpoints.VehicleParams.of_table(self.fleet.param_table(), sent)
         batch = setpoints.encode(
             self.config.command,
-            [v.sysid for v in chosen],
+            self.fleet.slot_sysids[sent].tolist(),
             _stamp(now),
             accel[:, sent],
             velocity[:, sent],
@@ -715,8 +714,8 @@ class Sequence:
             np.asarray(thrust)[sent],
             self.guard.mass,
             self.g,
-            hover,
-            setpoints.VehicleParams.of_table(self.fleet.param_table(), sent),
+            params.hover,  # MPC_THR_HOVER as read (Vehicle.hover_thrust), PX4's default until then
+            params,
         )
         self._queue(batch, now)
         return sent

@@ -150,7 +150,6 @@ class Vehicle:
     row: int = 0
     origin: tuple[float, float, float] | None = None
     origin_source: str | None = None
-    hover_thrust: float | None = None  # MPC_THR_HOVER once read (attitude setpoints need it)
     params: dict[str, float] = field(default_factory=dict)  # px4.READ_PARAMS as read
     params_read: int = 0  # PARAM_VALUEs taken into params: Fleet.param_table's cache key
     acks: dict[int, px4.AckResult] = field(default_factory=dict)
@@ -505,8 +504,11 @@ class Vehicle:
                 f"using the default {default:g}",
             )
         self.params_read += 1
-        if name == HOVER_PARAM:
-            self.hover_thrust = self.params[name]
+
+    @property
+    def hover_thrust(self) -> float | None:
+        """MPC_THR_HOVER once read (attitude setpoints need it), None before."""
+        return self.params.get(HOVER_PARAM)
 
     def param(self, name: str) -> float:
         """One of px4.READ_PARAMS as this vehicle reported it, PX4's default until then."""

@@ -152,6 +152,8 @@ class DatagramSocket:
             count += len(burst)
             self.wakeups += 1
             self._deliver(burst)
+            if len(burst) < BATCH:
+                break  # it held no more than that: what came since is the next tick's
         return count
 
     @property
@@ -216,6 +218,8 @@ class DatagramSocket:
                 break
             parts.append(got)
             count += len(got)
+            if len(got) < recvmmsg.PER_CALL:
+                break  # the socket was empty: one more call would find nothing (7 us)
         return Burst.joined(parts)
 
     def _deliver(self, burst: Burst) -> None:

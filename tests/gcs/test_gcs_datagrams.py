@@ -155,8 +155,8 @@ async def test_after_a_burst_a_socket_reads_the_same_datagrams_many_per_system_c
     """gcs.mavlink.recvmmsg: a socket that had a burst reads with recvmmsg from then on, and
     gets what recvfrom would have, datagram for datagram: every size from empty to the largest
     UDP datagram, each with its sender's address, in order, and an ICMP error counted on the
-    way, handed on as bursts whose one array holds those datagrams end to end; a socket that
-    gets one datagram at a time keeps recvfrom."""
+    way, handed on as bursts whose one array holds those datagrams end to end, in as few
+    system calls as that takes; a socket that gets one datagram at a time keeps recvfrom."""
     got: list[tuple[bytes, tuple[str, int]]] = []
 
     def take(burst: Burst) -> None:
@@ -187,9 +187,18 @@ async def test_after_a_burst_a_socket_reads_the_same_datagrams_many_per_system_c
         await barrier(tx)
         assert rx.bursts is None and rx.read_now() == BURST
         assert rx.bursts is not None
+        calls, read = 0, rx.bursts.read
+
+        def counted(limit: int) -> Burst | None:
+            nonlocal calls
+            calls += 1
+            return read(limit)
+
+        rx.bursts.read = counted  # type: ignore[method-assign]
         burst([rng.randrange(0, 1500) for _ in range(100)] + [0, 1, 280])
         await barrier(tx)
         assert rx.read_now() == 103
+        assert calls == 2  # 64 + 39: none more to find the socket empty (a short read says so)
         burst([65507])  # the largest UDP datagram over IPv4: nothing is cut
         await barrier(tx)
         assert rx.read_now() == 1

@@ -270,7 +270,8 @@ def test_a_setpoint_that_fails_the_last_check_is_never_sent() -> None:
         ft = f.ticks[-1].formation_t
         vehicle = f.fleet.slots[1]
         if ft is not None and ft > 2.0 and vehicle is not None:
-            vehicle.hover_thrust = math.nan
+            vehicle.params["MPC_THR_HOVER"] = math.nan
+            vehicle.params_read += 1  # the fleet's parameter table is built again
 
     flight.run(poison)
     for msg in flight.outgoing:
