@@ -97,7 +97,7 @@ class Fleet:
         self.dropped: Counter[tuple[Addr, str]] = Counter()
         self.repinned: list[str] = []  # notices of vehicles pinned again, for the operator
         self._params: tuple[int, dict[str, np.ndarray]] | None = None
-        # Every vehicle's (Fleet.poll reads them for all at once).
+        # Every vehicle's, as passed on to each (Fleet.poll reads them for all at once).
         self._lost_after_s = vehicle_kw.get("lost_after_s", Vehicle.lost_after_s)
         self._stale_after_s = vehicle_kw.get("stale_after_s", Vehicle.stale_after_s)
 
@@ -113,7 +113,9 @@ class Fleet:
         under the path's address): :data:`UNKNOWN_SYSID`, :data:`SPOOFED` or
         :data:`BEFORE_HEARTBEAT`. In discovery mode a new autopilot takes the next free slot."""
         vehicle = self.by_sysid.get(sysid)
-        if vehicle is None and self.discovery and is_autopilot_heartbeat and None in self.slots:
+        # System id 0 is MAVLink's broadcast address, never a vehicle's (slot_sysids: 0, empty).
+        discovered = self.discovery and is_autopilot_heartbeat and sysid > 0
+        if vehicle is None and discovered and None in self.slots:
             vehicle = self._add(sysid, self.slots.index(None))
         if vehicle is None:
             return self._drop(path, UNKNOWN_SYSID)

@@ -746,7 +746,7 @@ class Sequence:
             if counts[kind] == 1:
                 self._say(f"vehicle {sysid}: setpoint refused ({kind}); holding it")
             since = self._refused_since.setdefault(sysid, now)
-            h = _hover(vehicle)
+            h = float(self.fleet.param_table()["MPC_THR_HOVER"][vehicle.slot])
             held.append(sysid)
             hover.append(_DEFAULT_HOVER if inputs.hover_thrust(h) is not None else h)
             if vehicle.commanded and now - since >= self.config.refused_land_s:
@@ -762,11 +762,6 @@ class Sequence:
 
 
 _DEFAULT_HOVER = px4.PARAM_DEFAULTS["MPC_THR_HOVER"][1]
-
-
-def _hover(vehicle: Vehicle) -> float:
-    """The vehicle's MPC_THR_HOVER as read, PX4's default until then."""
-    return _DEFAULT_HOVER if vehicle.hover_thrust is None else vehicle.hover_thrust
 
 
 def _stamp(now: float) -> int:

@@ -1,9 +1,10 @@
 """The asyncio ground station: links in, the sequence on a drift-free schedule, logs out.
 
-This is the only module of the flight path with a clock and sockets. Per control tick it polls
-every vehicle state machine, runs :class:`gcs.sequence.Sequence`, and sends what the vehicles
-queued. The schedule uses absolute deadlines (tick k at t0 + k / rate), so delays never
-accumulate; a late tick is recorded as jitter, a tick later than a whole period is skipped.
+This is the only module of the flight path with a clock and sockets. Per control tick it runs
+:class:`gcs.sequence.Sequence` (which polls the vehicles due, gcs.fleet.Fleet.poll), and sends
+what the vehicles queued. The schedule uses absolute deadlines (tick k at t0 + k / rate), so
+delays never accumulate; a late tick is recorded as jitter, a tick later than a whole period is
+skipped.
 
 On connection each vehicle is asked (by :class:`gcs.vehicle.Vehicle`) for LOCAL_POSITION_NED and
 ATTITUDE at ``px4.CONTROL_STREAM_RATES_HZ`` with SET_MESSAGE_INTERVAL, for HOME_POSITION and
@@ -463,6 +464,7 @@ class Station:
         self._interrupts += 1
         if self._interrupts == 1:
             self.sequence.abort(self.clock.now(), "Ctrl-C")
+            self._flush()  # the NAV_LANDs now, not at the next tick
         else:
             self.console.print("[bold red]second Ctrl-C: leaving without waiting for landing[/]")
             self._stop.set()

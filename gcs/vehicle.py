@@ -121,7 +121,7 @@ class Vehicle:
 
     sysid: int
     slot: int
-    stale_after_s: float = 0.5
+    stale_after_s: float = 0.5  # this and lost_after_s: one value for a fleet (Fleet.poll)
     command_timeout_s: float = 1.0
     command_attempts: int = 4
     param_period_s: float = 1.0
@@ -656,10 +656,15 @@ class Vehicle:
         self._outbox.append(msg)
 
     @property
+    def _params_unread(self) -> bool:
+        """Connected, with some of px4.READ_PARAMS not read yet (it only ever holds those)."""
+        return self._connected and len(self.params) < len(px4.READ_PARAMS)
+
+    @property
     def busy(self) -> bool:
         """Whether :meth:`poll` has work besides the link's and the state's age: commands
         awaiting their ACK or a place in the window, or parameters still to read."""
-        return bool(self._pending) or (self._connected and len(self.params) < len(px4.READ_PARAMS))
+        return bool(self._pending) or self._params_unread
 
     def poll(self, now: float) -> None:
         """Time passes: retry unanswered commands and the hover-thrust read, track staleness
@@ -682,10 +687,8 @@ class Vehicle:
             self._outbox.append(pending.msg)
         if self._pending:
             self._send_window(now)
-        if (
-            self._connected
-            and len(self.params) < len(px4.READ_PARAMS)  # it only ever holds READ_PARAMS
-            and (self._param_asked_at is None or now - self._param_asked_at >= self.param_period_s)
+        if self._params_unread and (
+            self._param_asked_at is None or now - self._param_asked_at >= self.param_period_s
         ):
             self._param_asked_at = now
             unread = [name for name in px4.READ_PARAMS if name not in self.params]

@@ -142,8 +142,9 @@ class DatagramSocket:
             loop.add_reader(sock.fileno(), self._readable, sock)
 
     def read_now(self) -> int:
-        """Read and deliver everything the socket holds, in batches of up to BATCH; returns how
-        many datagrams (for the owner's check that a period's worth fits the kernel's buffer)."""
+        """Read and deliver what the socket held when read, in batches of up to BATCH; returns
+        how many datagrams (for the owner's check that a period's worth fits the kernel's
+        buffer)."""
         count = 0
         while self.sock is not None:
             burst = self._drain(self.sock, [])
@@ -219,7 +220,9 @@ class DatagramSocket:
             parts.append(got)
             count += len(got)
             if len(got) < recvmmsg.PER_CALL:
-                break  # the socket was empty: one more call would find nothing (7 us)
+                # The socket was empty (one more call would find nothing, 7 us), or an ICMP
+                # error cut the read short: then what is behind it is the next read's.
+                break
         return Burst.joined(parts)
 
     def _deliver(self, burst: Burst) -> None:

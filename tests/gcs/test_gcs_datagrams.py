@@ -16,7 +16,7 @@ from udp_ports import free_udp_ports
 from waiting import until
 
 from gcs.core.mission import load_mission
-from gcs.mavlink import carriers
+from gcs.mavlink import carriers, datagrams
 from gcs.mavlink.burst import Burst
 from gcs.mavlink.datagrams import BURST, DatagramSocket
 from gcs.mavlink.link import Link
@@ -144,6 +144,33 @@ async def test_a_paced_socket_is_read_only_when_told_then_on_arrival_again() -> 
         rx.pace(False)
         tx.sendto(b"again", ("127.0.0.1", rx.port))
         await until(lambda: got[-1] == b"again")
+    finally:
+        tx.close()
+        rx.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_a_paced_read_takes_more_than_a_batch_in_batches(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A paced read of more than BATCH datagrams (a period's 1,880 at 254 vehicles with PX4's
+    streams, against 512) takes them all, a full batch after another, then the short rest."""
+    monkeypatch.setattr(datagrams, "BATCH", 16)
+    sizes: list[int] = []
+    rx = await DatagramSocket.open(local=("127.0.0.1", 0), on_batch=lambda b: sizes.append(len(b)))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        tx.bind(("127.0.0.1", 0))
+        rx.pace(True)
+        for burst in (40, 32):  # by recvfrom, then (after that burst) by recvmmsg
+            sizes.clear()
+            for k in range(burst):
+                tx.sendto(k.to_bytes(4, "little"), ("127.0.0.1", rx.port))
+            await barrier(tx)
+            assert rx.read_now() == burst
+            assert sizes == [16] * (burst // 16) + ([burst % 16] if burst % 16 else [])
+        assert rx.bursts is not None
     finally:
         tx.close()
         rx.close()

@@ -843,3 +843,24 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
         tlog.close()
     kinds = [m.get_type() for m in tlog_messages(tmp_path / "t.tlog")]
     assert kinds.count("HIGHRES_IMU") == 2 and len(kinds) == gcs.received
+
+
+def test_ctrl_c_sends_the_landing_commands_at_once(tmp_path: Path) -> None:
+    """Ctrl-C in flight: every vehicle's NAV_LAND leaves with the interrupt, not with whatever
+    comes next (a burst from that vehicle, the next tick: a period later on a link read on
+    arrival)."""
+    from gcs.core.mission import load_mission
+    from gcs.sequence import Phase
+    from gcs.station import Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    station = Station(mission, Options(urls=[], log_dir=tmp_path, live=False))
+    station.sequence.phase = Phase.FORMATION
+    for vehicle in station.fleet.vehicles:
+        vehicle.commanded = True
+    assert station.fleet.command_budget is not None
+    station.fleet.command_budget.refill()  # as at the start of a tick
+    station._interrupt()
+    assert station.sequence.phase == Phase.LAND
+    assert all(v.awaiting(mavlink.MAV_CMD_NAV_LAND) for v in station.fleet.vehicles)
+    assert not any(v.has_news() for v in station.fleet.vehicles)  # flushed: sent

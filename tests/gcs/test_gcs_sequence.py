@@ -197,6 +197,7 @@ def test_stale_vehicle_leaves_the_graph_and_fails_safe() -> None:
 def test_discovery_gives_slots_in_the_order_autopilots_are_heard() -> None:
     fleet = Fleet(2, None, np.zeros((2, 3)))
     here = ("link", ("127.0.0.1", 14580))
+    assert fleet.admit(0, True, here) == fleet_module.UNKNOWN_SYSID  # broadcast, no vehicle
     # Telemetry alone takes no slot.
     assert fleet.admit(7, False, here) == fleet_module.UNKNOWN_SYSID
     first = fleet.admit(7, True, here)

@@ -17,6 +17,7 @@ from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.mavlink.codec import GCS_SYSTEM_ID
 from gcs.mavlink.fastcodec import ATTITUDE, ATTITUDE_QUATERNION, HEARTBEAT, LOCAL_POSITION_NED
+from gcs.vehicle import CommandBudget
 
 N = 4
 BOUND = 1500.0  # a mission's position bound (inputs.position_bound): refusals at 1e9, not 2e5
@@ -52,9 +53,17 @@ def row(draw: st.DrawFn) -> tuple[int, int, list[float]]:
 BURSTS = st.lists(st.lists(row(), min_size=1, max_size=12), min_size=1, max_size=25)
 
 
-def fleets() -> tuple[Fleet, Fleet]:
+def fleets(budget: int | None = None) -> tuple[Fleet, Fleet]:
+    """Two fleets alike, each with its own command budget of ``budget`` a tick if given."""
     return tuple(  # type: ignore[return-value]
-        Fleet(N, [1, 2, 3, 4], np.zeros((N, 3)), max_position_m=BOUND) for _ in range(2)
+        Fleet(
+            N,
+            [1, 2, 3, 4],
+            np.zeros((N, 3)),
+            max_position_m=BOUND,
+            command_budget=None if budget is None else CommandBudget(budget),
+        )
+        for _ in range(2)
     )
 
 
@@ -92,8 +101,12 @@ def test_a_burst_takes_what_one_by_one_takes(
             assert (a.position_at, a.attitude_at) == (b.position_at, b.attitude_at)
             assert a.rejected == b.rejected
             assert a._jump == b._jump
-            # Within one burst the burst form tells its refusals before "fresh again".
-            assert sorted(map(str, a.drain()[1])) == sorted(map(str, b.drain()[1]))
+            assert (a.stale, a.lost) == (b.stale, b.lost)
+            # Within one burst the burst form tells "fresh again" after its refusals.
+            notes = [[str(n) for n in v.drain()[1]] for v in (a, b)]
+            assert sorted(notes[0]) == sorted(notes[1])
+            again = [[n for n in vn if not n.endswith("fresh again")] for vn in notes]
+            assert again[0] == again[1]
 
 
 def test_the_burst_screen_refuses_what_the_checks_refuse() -> None:
@@ -148,14 +161,18 @@ def test_the_fleets_poll_does_what_each_vehicles_poll_does(
 ) -> None:
     """Fleet.poll (the vehicles it finds due on the state table) against Vehicle.poll of every
     vehicle: the same lost and stale vehicles, notices, retries and requests, after any story
-    of silences, heartbeats, states, ACKs and parameters. Fails with either check of
-    Fleet.poll left out (the silent, the aging, the busy)."""
-    fleet, each = fleets()
+    of silences, heartbeats, states, ACKs and parameters, with a command budget shared in slot
+    order. Fails with any check of Fleet.poll left out (the silent, the aging, the busy), and
+    with the vehicles polled in reverse slot order."""
+    fleet, each = fleets(budget=3)  # shared, in slot order: a vehicle polled late gets less
     sent: dict[tuple[int, int], list[Any]] = {}  # (fleet, slot) -> what it was sent, unanswered
     now = 0.0
     for what, arg in events:
         if what == "time":
             now += arg
+            for f in (fleet, each):
+                assert f.command_budget is not None
+                f.command_budget.refill()  # as each tick starts (gcs.sequence)
             fleet.poll(now)
             for vehicle in each.vehicles:
                 vehicle.poll(now)
