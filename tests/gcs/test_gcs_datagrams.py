@@ -16,7 +16,7 @@ from udp_ports import free_udp_ports
 from waiting import until
 
 from gcs.core.mission import load_mission
-from gcs.mavlink import carriers, datagrams
+from gcs.mavlink import carriers, datagrams, recvmmsg
 from gcs.mavlink.burst import Burst
 from gcs.mavlink.datagrams import BURST, DatagramSocket
 from gcs.mavlink.link import Link
@@ -157,13 +157,14 @@ async def test_a_paced_read_takes_more_than_a_batch_in_batches(
     """A paced read of more than BATCH datagrams (a period's 1,880 at 254 vehicles with PX4's
     streams, against 512) takes them all, a full batch after another, then the short rest."""
     monkeypatch.setattr(datagrams, "BATCH", 16)
+    monkeypatch.setattr(recvmmsg, "PER_CALL", 4)  # several recvmmsg calls to a batch, too
     sizes: list[int] = []
     rx = await DatagramSocket.open(local=("127.0.0.1", 0), on_batch=lambda b: sizes.append(len(b)))
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         tx.bind(("127.0.0.1", 0))
         rx.pace(True)
-        for burst in (40, 32):  # by recvfrom, then (after that burst) by recvmmsg
+        for burst in (40, 32):  # the first 16 by recvfrom, the rest by recvmmsg
             sizes.clear()
             for k in range(burst):
                 tx.sendto(k.to_bytes(4, "little"), ("127.0.0.1", rx.port))

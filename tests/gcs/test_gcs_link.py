@@ -845,22 +845,28 @@ async def test_a_fast_link_hands_on_what_pymavlink_would_and_drops_the_rest_unpa
     assert kinds.count("HIGHRES_IMU") == 2 and len(kinds) == gcs.received
 
 
-def test_ctrl_c_sends_the_landing_commands_at_once(tmp_path: Path) -> None:
-    """Ctrl-C in flight: every vehicle's NAV_LAND leaves with the interrupt, not with whatever
-    comes next (a burst from that vehicle, the next tick: a period later on a link read on
-    arrival)."""
+def test_ctrl_c_sends_the_landing_commands_at_once() -> None:
+    """Ctrl-C in flight: every vehicle's NAV_LAND leaves with the interrupt (as far as the
+    tick's command budget goes: here it has room for all), not with whatever comes next (a
+    burst from that vehicle, the next tick: a period later on a link read on arrival)."""
     from gcs.core.mission import load_mission
     from gcs.sequence import Phase
     from gcs.station import Options, Station
 
     mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
-    station = Station(mission, Options(urls=[], log_dir=tmp_path, live=False))
+    station = Station(mission, Options(urls=[], live=False))
     station.sequence.phase = Phase.FORMATION
     for vehicle in station.fleet.vehicles:
         vehicle.commanded = True
     assert station.fleet.command_budget is not None
     station.fleet.command_budget.refill()  # as at the start of a tick
+    sent: dict[int, list[int]] = {}
+
+    def flush_vehicle(vehicle: Vehicle) -> None:  # what the station sends it, by command
+        out, _ = vehicle.drain()
+        sent.setdefault(vehicle.sysid, []).extend(getattr(m, "command", -1) for m in out)
+
+    station._flush_vehicle = flush_vehicle  # type: ignore[method-assign]
     station._interrupt()
     assert station.sequence.phase == Phase.LAND
-    assert all(v.awaiting(mavlink.MAV_CMD_NAV_LAND) for v in station.fleet.vehicles)
-    assert not any(v.has_news() for v in station.fleet.vehicles)  # flushed: sent
+    assert all(mavlink.MAV_CMD_NAV_LAND in sent.get(v.sysid, []) for v in station.fleet.vehicles)
