@@ -175,6 +175,9 @@ class Station:
         self.wanted = HANDLED_IDS  # what the links hand on (_want_origin_fallback)
         self._quietened: dict[Addr, float] = {}
         self._interrupts = 0
+        # Set as run() leaves: a SIGINT read in its last loop turn may still call _interrupt
+        # (asyncio queued it) after the logs it writes to are closed.
+        self._leaving = False
         self._stop = asyncio.Event()
 
     # ------------------------------------------------------------------ I/O edges
@@ -461,6 +464,8 @@ class Station:
             link.send(msg, addr)
 
     def _interrupt(self) -> None:
+        if self._leaving:
+            return
         self._interrupts += 1
         if self._interrupts == 1:
             self.sequence.abort(self.clock.now(), "Ctrl-C")
@@ -503,6 +508,7 @@ class Station:
             error = f"{type(exc).__name__}: {exc}"
             raise
         finally:
+            self._leaving = True
             gc.unfreeze()  # a station run in a longer process (the tests) leaves it as it was
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                 loop.remove_signal_handler(signal.SIGINT)

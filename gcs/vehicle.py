@@ -646,8 +646,13 @@ class Vehicle:
         )
 
     def land(self, now: float) -> None:
-        """NAV_LAND with NaN position: PX4 lands where it is (AUTO.LAND, ACK 0)."""
+        """NAV_LAND with NaN position: PX4 lands where it is (AUTO.LAND, ACK 0). It supersedes
+        every other command queued or awaiting its ACK: an ARM still waiting for the fleet's
+        command budget would go first, and a DO_SET_MODE OFFBOARD retried after it would take
+        the vehicle out of AUTO.LAND."""
         self.commanded = False  # the mode change that follows is ours, not a takeover
+        for pending in [p for p in self._pending if p.command != mavlink.MAV_CMD_NAV_LAND]:
+            self._pending.remove(pending)
         nan = math.nan
         self.command(mavlink.MAV_CMD_NAV_LAND, now, "land", 0, 0, 0, nan, nan, nan, nan)
 

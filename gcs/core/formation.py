@@ -231,6 +231,5 @@ class Formation:
             age,
         )
         self._sent = acc
-        sub = a[np.ix_(active, active)] if np.any(active) else a[:0, :0]
-        tree = bool(sub.shape[0] > 0 and topology.has_spanning_tree(sub))
+        tree = topology.spanning_tree_root(a, active) is not None
         return Commands(acc, u1, eta_d, pd, vd, a, tree, p_now)

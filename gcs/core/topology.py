@@ -48,28 +48,58 @@ def laplacian(a: np.ndarray) -> np.ndarray:
     return np.diag(degree(a)) - a
 
 
-def spanning_tree_root(a: np.ndarray) -> int | None:
+def spanning_tree_root(a: np.ndarray, among: np.ndarray | None = None) -> int | None:
     """A vehicle from which every other is reachable along edge directions, or None.
 
-    A directed spanning tree exists iff such a root exists (Section 2.1, condition 1).
+    A directed spanning tree exists iff such a root exists (Section 2.1, condition 1). With
+    ``among`` (N,) bool, of the graph those vehicles induce (the active ones), the root's index
+    in ``a``; None if there are none.
     """
-    root = _root_index(np.ascontiguousarray(a, dtype=np.float64))
+    n = a.shape[0]
+    mask = np.ones(n, dtype=np.bool_) if among is None else np.asarray(among, dtype=np.bool_)
+    root = _root_index(np.ascontiguousarray(a, dtype=np.float64), mask)
     return None if root < 0 else int(root)
 
 
 @jit
-def _root_index(a: np.ndarray) -> int:
-    """O(N^2) on the matrix: depth-first searches over j -> i (a_ij > 0) until every vertex is
-    visited; the start of the last search lies in a source component of the graph's
-    condensation, so if any root exists it is one. One more search from it decides; -1: none.
-    (The boolean closure by squaring cost 10-15 ms per tick at 254 vehicles.)"""
+def _root_index(a: np.ndarray, among: np.ndarray) -> int:
+    """O(N^2) to read the matrix's rows once (into out-edge lists), then O(N + E): depth-first
+    searches over j -> i (a_ij > 0) until every vertex is visited; the start of the last search
+    lies in a source component of the graph's condensation, so if any root exists it is one.
+    One more search from it decides; -1: none. (The boolean closure by squaring cost 10-15 ms
+    per tick at 254 vehicles; searches reading the matrix by column, 0.14 ms, and the copy of
+    the active vehicles' submatrix before them 0.23 ms.)"""
     n = a.shape[0]
-    if n == 0:
+    tails = np.empty(n * n, dtype=np.int64)  # the in-edges j -> i of each i, row by row
+    ends = np.zeros(n, dtype=np.int64)
+    first = np.zeros(n + 1, dtype=np.int64)  # j's out-edges: heads[first[j]:first[j + 1]]
+    members = edges = 0
+    for i in range(n):
+        if among[i]:
+            members += 1
+            for j in range(n):
+                if a[i, j] > 0.0 and among[j]:
+                    tails[edges] = j
+                    edges += 1
+                    first[j + 1] += 1
+        ends[i] = edges
+    if members == 0:
         return -1
-    visited = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        first[j + 1] += first[j]
+    heads = np.empty(edges, dtype=np.int64)
+    fill = first[:n].copy()
+    e = 0
+    for i in range(n):
+        while e < ends[i]:
+            j = tails[e]
+            heads[fill[j]] = i
+            fill[j] += 1
+            e += 1
+    visited = ~among
     stack = np.empty(n, dtype=np.int64)
-    cursor = np.zeros(n, dtype=np.int64)
-    candidate = 0
+    cursor = first[:n].copy()
+    candidate = -1
     for start in range(n):
         if visited[start]:
             continue
@@ -79,16 +109,16 @@ def _root_index(a: np.ndarray) -> int:
         top = 0
         while top >= 0:
             j = stack[top]
-            while cursor[j] < n and (a[cursor[j], j] <= 0.0 or visited[cursor[j]]):
+            while cursor[j] < first[j + 1] and visited[heads[cursor[j]]]:
                 cursor[j] += 1
-            if cursor[j] < n:
-                i = cursor[j]
+            if cursor[j] < first[j + 1]:
+                i = heads[cursor[j]]
                 visited[i] = True
                 top += 1
                 stack[top] = i
             else:
                 top -= 1
-    seen = np.zeros(n, dtype=np.bool_)
+    seen = ~among
     seen[candidate] = True
     stack[0] = candidate
     top = 0
@@ -96,13 +126,14 @@ def _root_index(a: np.ndarray) -> int:
     while top >= 0:
         j = stack[top]
         top -= 1
-        for i in range(n):
-            if a[i, j] > 0.0 and not seen[i]:
+        for e in range(first[j], first[j + 1]):
+            i = heads[e]
+            if not seen[i]:
                 seen[i] = True
                 count += 1
                 top += 1
                 stack[top] = i
-    return candidate if count == n else -1
+    return candidate if count == members else -1
 
 
 def spanning_tree_roots(a: np.ndarray) -> np.ndarray:

@@ -47,6 +47,11 @@ def test_spanning_tree_root_and_its_absence():
     assert topology.has_spanning_tree(ring)
     assert topology.spanning_tree_root(np.zeros((0, 0))) is None
     assert topology.spanning_tree_root(np.zeros((1, 1))) == 0
+    # Of the vehicles ``among``, an index into the whole matrix; none of no vehicles.
+    assert topology.spanning_tree_root(LINKS, np.zeros(3, dtype=bool)) is None
+    assert topology.spanning_tree_root(LINKS, np.array([True, True, False])) == 1
+    assert topology.spanning_tree_root(two_roots, np.array([True, False, True])) == 2
+    assert topology.spanning_tree_root(two_roots, np.array([False, True, True])) is None
 
 
 def _roots_by_closure(a: np.ndarray) -> set[int]:
@@ -61,7 +66,7 @@ def _roots_by_closure(a: np.ndarray) -> set[int]:
 @pytest.mark.parametrize("density", [0.02, 0.05, 0.1, 0.3])
 def test_spanning_tree_root_agrees_with_the_closure_on_random_graphs(density):
     rng = np.random.default_rng(int(density * 100))
-    found = 0
+    found = found_among = 0
     for _ in range(200):
         n = int(rng.integers(1, 40))
         a = (rng.random((n, n)) < density).astype(float) * rng.random((n, n))
@@ -71,7 +76,15 @@ def test_spanning_tree_root_agrees_with_the_closure_on_random_graphs(density):
         assert (root is None) == (not roots), (a, roots)
         assert root is None or root in roots
         found += bool(roots)
-    assert 0 < found < 200  # both outcomes drawn
+        # Of the graph some vehicles induce: as the closure of their submatrix says.
+        among = rng.random(n) < 0.8
+        members = np.flatnonzero(among)
+        roots = {int(members[r]) for r in _roots_by_closure(a[np.ix_(among, among)])}
+        root = topology.spanning_tree_root(a, among)
+        assert (root is None) == (not roots), (a, among, roots)
+        assert root is None or root in roots
+        found_among += bool(roots)
+    assert 0 < found < 200 and 0 < found_among < 200  # both outcomes drawn
 
 
 @pytest.mark.parametrize("name", ["tetrahedron", "octahedron", "cube"])

@@ -870,3 +870,28 @@ def test_ctrl_c_sends_the_landing_commands_at_once() -> None:
     station._interrupt()
     assert station.sequence.phase == Phase.LAND
     assert all(mavlink.MAV_CMD_NAV_LAND in sent.get(v.sysid, []) for v in station.fleet.vehicles)
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_a_ctrl_c_queued_as_the_flight_ends_is_dropped(tmp_path: Path) -> None:
+    """A SIGINT that asyncio had queued when the flight ended (here by an exception) reaches
+    the handler after ``run`` closed its logs: it does nothing, where it wrote to a closed
+    events log inside a loop callback."""
+    from gcs.core.mission import load_mission
+    from gcs.station import EVENTS_LOG, Options, Station
+
+    mission = load_mission(Path(__file__).resolve().parents[2] / "missions" / "tetrahedron.toml")
+    url = f"udpin://127.0.0.1:{free_udp_ports(1)}"
+    station = Station(mission, Options(urls=[url], live=False, log_dir=tmp_path))
+
+    async def fails() -> None:
+        raise RuntimeError("an airborne step failed")
+
+    station._schedule = fails  # type: ignore[method-assign]
+    with pytest.raises(RuntimeError, match="airborne step"):
+        await station.run()
+    logged = (tmp_path / EVENTS_LOG).read_text()
+    station._interrupt()  # as the queued callback would run it
+    assert (tmp_path / EVENTS_LOG).read_text() == logged
+    assert not station.sequence.aborted

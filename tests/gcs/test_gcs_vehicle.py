@@ -124,6 +124,31 @@ def test_retries_take_their_place_in_the_fleet_s_command_budget() -> None:
     assert sorted(p.attempts for v in (a, b) for p in v._pending) == [2] * 30
 
 
+def test_a_landing_supersedes_every_command_queued_or_unanswered() -> None:
+    """A DO_SET_MODE sent and unanswered, an ARM waiting for the fleet's budget: NAV_LAND goes
+    out at the next place in the budget, before the ARM would have, and neither is ever sent
+    or retried after it (a retried OFFBOARD would take the vehicle out of AUTO.LAND)."""
+    budget = CommandBudget(1)
+    v = Vehicle(1, 0, command_budget=budget, command_timeout_s=0.5)
+    budget.refill()
+    v.set_mode(px4.Px4Mode.OFFBOARD, 0.0)
+    v.arm(0.0)  # no room left this tick
+    assert [m.command for m in v.drain()[0]] == [mavlink.MAV_CMD_DO_SET_MODE]
+    v.land(0.01)
+    sent: list[int] = []
+    for k in range(1, 60):  # 1.2 s: past the set mode's timeout twice
+        now = 0.02 * k
+        budget.refill()
+        v.heard(now)
+        v.poll(now)
+        sent += [m.command for m in v.drain()[0] if m.get_type() == "COMMAND_LONG"]
+    assert sent[0] == mavlink.MAV_CMD_NAV_LAND
+    assert set(sent) == {mavlink.MAV_CMD_NAV_LAND}  # retried, unanswered: only itself
+    assert not v.awaiting(mavlink.MAV_CMD_DO_SET_MODE) and not v.awaiting(
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    )
+
+
 def test_decodes_state_and_ignores_other_components_heartbeats() -> None:
     v = Vehicle(1, 0)
     v.handle(heartbeat(px4.Px4Mode.OFFBOARD, 0x91, 4), 1.0)
