@@ -170,6 +170,9 @@ class Vehicle:
     _param_asked_at: float | None = None
     _issued: set[int] = field(default_factory=set)  # command ids sent: the only ACKs kept
     _connected: bool = False
+    # The last HOME_POSITION's fields whose origin was set (or outranked): PX4 repeats its home
+    # unchanged, and the geodesy of one took 40 us (0.1 ms a tick at 254 vehicles).
+    _home_taken: tuple[float, ...] | None = None
     # A position that jumped: where it jumped to, when, and how many samples since agree with it.
     _jump: tuple[tuple[float, float, float], float, int] | None = None
 
@@ -451,12 +454,15 @@ class Vehicle:
             self._set_origin(origin, "GPS_GLOBAL_ORIGIN")
 
     def _on_home_position(self, msg: Message, now: float) -> None:
+        fields = (msg.latitude, msg.longitude, msg.altitude, msg.x, msg.y, msg.z)
+        if fields == self._home_taken:
+            return  # the same origin, set or outranked already
         home = self._geodetic("HOME_POSITION", msg.latitude, msg.longitude, msg.altitude)
         local = (float(msg.x), float(msg.y), float(msg.z))
         if home is not None and inputs.local_state(local, (0.0,) * 3, self.max_position_m):
             self._reject("home position out of range", f"HOME_POSITION local {local}")
-        elif home is not None:
-            self._set_origin(_origin_from(home, local), "HOME_POSITION")
+        elif home is not None and self._set_origin(_origin_from(home, local), "HOME_POSITION"):
+            self._home_taken = fields
 
     def _on_global_position(self, msg: Message, now: float) -> None:
         if self.position_at is None or not self.reads_origin_fallback:
@@ -521,18 +527,20 @@ class Vehicle:
         self._note("error" if msg.severity <= 3 else "info", f"says {text!r}")
 
     # ------------------------------------------------------------------ helpers
-    def _set_origin(self, origin: tuple[float, float, float], source: str) -> None:
+    def _set_origin(self, origin: tuple[float, float, float], source: str) -> bool:
+        """Take ``origin`` from ``source`` unless a better source set one; False if refused."""
         lat, lon, alt = origin
         origin = (lat, (lon + 180.0) % 360.0 - 180.0, alt)  # a derived origin may cross 180 deg
         kind = inputs.geodetic(*origin)
         if kind is not None:  # a fix and a local position each plausible, their origin not
             self._reject(kind, f"local origin {origin} from {source}")
-            return
+            return False
         if self._outranked(source):
-            return
+            return True
         if self.origin_source != source:
             self._note("detail", f"local origin from {source}: {origin[0]:.7f}, {origin[1]:.7f}")
         self.origin, self.origin_source = origin, source
+        return True
 
     @property
     def reads_origin_fallback(self) -> bool:

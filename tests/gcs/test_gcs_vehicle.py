@@ -239,6 +239,38 @@ def test_origin_priority_gps_origin_over_home_over_global_position() -> None:
     assert v.origin == pytest.approx((47.3977, 8.5455, 488.5))
 
 
+def test_a_repeated_home_position_is_taken_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """PX4 repeats HOME_POSITION unchanged: its origin is derived once, a new home is taken,
+    and a refused one is refused (and counted) every time it comes."""
+    from gcs.core import frames
+
+    derived: list[object] = []
+    to_geodetic = frames.ned_to_geodetic
+
+    def counted(ned: object, ref: tuple[float, float, float]) -> object:
+        derived.append(ref)
+        return to_geodetic(ned, ref)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(frames, "ned_to_geodetic", counted)
+    v = Vehicle(1, 0)
+
+    def home(lat: int, x: float = 0.0) -> mavlink.MAVLink_message:
+        return from_px4(
+            mavlink.MAVLink_home_position_message(
+                lat, 85455938, 489000, x, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0
+            )
+        )
+
+    for k in range(3):
+        v.handle(home(473977433), 0.1 * k)
+    assert len(derived) == 1 and v.origin == pytest.approx((47.3977433, 8.5455938, 489.0))
+    v.handle(home(473977433, x=10.0), 0.4)  # 10 m north of a new origin
+    assert len(derived) == 2 and v.origin is not None and v.origin[0] < 47.3977433
+    for k in range(2):
+        v.handle(home(473977433, x=2e6), 0.5 + 0.1 * k)  # 2,000 km from its origin
+    assert v.rejected["home position out of range"] == 2 and len(derived) == 2
+
+
 def test_leaving_offboard_releases_only_a_commanded_vehicle() -> None:
     v = Vehicle(1, 0)
     v.handle(heartbeat(px4.Px4Mode.OFFBOARD, 0x91, 4), 0.0)
