@@ -71,15 +71,20 @@ class LawParams(NamedTuple):
 @jit
 def coupling(
     p: np.ndarray, v: np.ndarray, pd: np.ndarray, vd: np.ndarray, a: np.ndarray, absolute: bool
-) -> tuple[np.ndarray, np.ndarray]:
-    """sum_j a_ij e_d_ij (Eqs. 11-12) and sum_j a_ij e_d_ij_dot (Eq. 13), each (3, N).
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """sum_j a_ij e_d_ij (Eqs. 11-12) and sum_j a_ij e_d_ij_dot (Eq. 13), each (3, N), and the
+    in-degrees d_i = sum_j a_ij (Eq. 2), (N,), from one pass over A.
 
     delta_ij = p_d,i - p_d,j is the desired displacement; ``absolute`` selects Eq. 11 as printed,
     |p_i - p_j| - delta_ij, whose derivative is sgn(p_i - p_j)(v_i - v_j) - delta_ij_dot.
+    The sums skip the zeros of A (most of it: a ring of 254 vehicles has 254 edges of 64,516
+    entries), which leaves every sum of finite terms as it was to the bit (adding 0 * e
+    changes none).
     """
     n = p.shape[1]
     c = np.zeros((3, n))
     cd = np.zeros((3, n))
+    degree = np.zeros(n)
     if not absolute:  # sum_j a_ij (e_i - e_j) = d_i e_i - sum_j a_ij e_j, with e = p - p_d
         e = p - pd
         ed = v - vd
@@ -87,6 +92,8 @@ def coupling(
             d = sx = sy = sz = sdx = sdy = sdz = 0.0
             for j in range(n):  # one pass over row i of A
                 aij = a[i, j]
+                if aij == 0.0:
+                    continue
                 d += aij
                 sx += aij * e[0, j]
                 sy += aij * e[1, j]
@@ -98,17 +105,19 @@ def coupling(
             cd[0, i] = d * ed[0, i] - sdx
             cd[1, i] = d * ed[1, i] - sdy
             cd[2, i] = d * ed[2, i] - sdz
-        return c, cd
+            degree[i] = d
+        return c, cd, degree
     for i in range(n):
         for j in range(n):
             aij = a[i, j]
             if aij == 0.0:
                 continue
+            degree[i] += aij
             for k in range(3):
                 rel = p[k, i] - p[k, j]
                 c[k, i] += aij * (abs(rel) - (pd[k, i] - pd[k, j]))
                 cd[k, i] += aij * (np.sign(rel) * (v[k, i] - v[k, j]) - (vd[k, i] - vd[k, j]))
-    return c, cd
+    return c, cd, degree
 
 
 @jit
@@ -213,7 +222,7 @@ def position_law(
     n = p.shape[1]
     rd = params.readings
     improved = params.variant == IMPROVED
-    c, cd = coupling(p, v, pd, vd, a, rd.eq11_absolute and not improved)
+    c, cd, degrees = coupling(p, v, pd, vd, a, rd.eq11_absolute and not improved)
     acc = np.empty((3, n))
     u1 = np.empty(n)
     eta_d = np.empty((3, n))
@@ -221,10 +230,7 @@ def position_law(
         phi, theta, psi = eta[0, i], eta[1, i], eta[2, i]
         # IMPROVED: xi = lambda ((1 + k1) e + c) / w_i; with w_i = 1 + k1 + d_i, a formation
         # (relative) error moves at the bandwidth lambda whatever the vehicle's in-degree.
-        degree = 0.0
-        if params.normalise:
-            for j in range(n):
-                degree += a[i, j]
+        degree = degrees[i] if params.normalise else 0.0
         for k in range(3):
             e1 = p[k, i] - pd[k, i]  # Eq. 6
             e1_dot = v[k, i] - vd[k, i]  # Eq. 10: e_2 - k_1 e_1

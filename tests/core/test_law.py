@@ -50,7 +50,8 @@ def test_signed_coupling_is_the_laplacian_of_the_errors():
     p, v, pd, vd = (RNG.normal(size=(3, n)) for _ in range(4))
     a = RNG.uniform(size=(n, n)) * (RNG.uniform(size=(n, n)) > 0.4)
     np.fill_diagonal(a, 0)
-    c, cd = law.coupling(p, v, pd, vd, a, False)
+    c, cd, degree = law.coupling(p, v, pd, vd, a, False)
+    np.testing.assert_array_equal(degree, [sum(row) for row in a.tolist()])  # Eq. 2
     lap = np.diag(a.sum(1)) - a
     np.testing.assert_allclose(c, (p - pd) @ lap.T, atol=1e-12)
     np.testing.assert_allclose(cd, (v - vd) @ lap.T, atol=1e-12)
@@ -61,8 +62,9 @@ def test_literal_coupling_uses_the_absolute_value_of_eq_11():
     pd = np.array([[0.0, 2.0], [0.0, 0.0], [0.0, 0.0]])  # delta_01 = -2 along x
     a = np.array([[0.0, 1.0], [0.0, 0.0]])
     z = np.zeros((3, 2))
-    c_abs, _ = law.coupling(p, z, pd, z, a, True)
-    c_signed, _ = law.coupling(p, z, pd, z, a, False)
+    c_abs, _, degree = law.coupling(p, z, pd, z, a, True)
+    c_signed, _, _ = law.coupling(p, z, pd, z, a, False)
+    assert degree.tolist() == [1.0, 0.0]
     assert c_abs[0, 0] == pytest.approx(abs(0 - 3) - (0 - 2))  # 5: pushes the wrong way
     assert c_signed[0, 0] == pytest.approx((0 - 3) - (0 - 2))  # -1
 
