@@ -162,15 +162,15 @@ def limit_thrust_vector(
 
 def separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:
     """(too_close (N,), smallest distance between active vehicles) for positions (3, N)."""
-    close, dmin = _separation(np.ascontiguousarray(p, dtype=np.float64), active, float(min_sep))
-    return close, float(dmin)
+    close, d2min = _separation(np.ascontiguousarray(p, dtype=np.float64), active, float(min_sep))
+    return close, float(np.sqrt(d2min))
 
 
 @jit
 def _separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:
     # Every pair once, compiled, no (3, N, N) temporaries: 254 vehicles are 32,000 pairs, about
     # 0.1 ms; numpy's broadcast took 2 ms. MAVLink's 254 system ids bound N, so a cell list
-    # would not pay for itself (docs/architecture.md).
+    # would not pay for itself (docs/architecture.md). Returns the squared smallest distance.
     n = p.shape[1]
     close = np.zeros(n, dtype=np.bool_)
     d2min = np.inf
@@ -188,7 +188,7 @@ def _separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.n
             d2min = min(d2min, d2)
             if d2 < s2:
                 close[i] = close[j] = True
-    return close, np.sqrt(d2min)
+    return close, d2min
 
 
 def make_safe(
@@ -200,20 +200,77 @@ def make_safe(
     lim: SafetyLimits,
     xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"],
 ) -> Safe:
-    """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust."""
-    a = np.array(accel, dtype=float, copy=True)
-    inside = np.clip(p, lim.fence_min[:, None], lim.fence_max[:, None])
-    outside = np.any(np.abs(inside - p) > 0.0, axis=0) & active
-    a[:, outside] = FENCE_KP * (inside - p)[:, outside] - FENCE_KD * v[:, outside]
-    close, dmin = separation(p, active, lim.min_separation_m)
-    if lim.hold_on_separation:
-        hold = close & ~outside
-        a[:, hold] = -BRAKE_KD * v[:, hold]
-    limited = limit_thrust_vector(a, g, lim, xy_margin)
-    changed = (
-        outside | (close & lim.hold_on_separation) | np.any(np.abs(limited - accel) > 1e-9, axis=0)
+    """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust,
+    in one compiled call (it was a chain of numpy calls, each costing more than its work at
+    8 vehicles)."""
+    f64 = np.float64
+    limited, changed, outside, close, d2min = _make_safe(
+        np.ascontiguousarray(accel, dtype=f64),
+        np.ascontiguousarray(p, dtype=f64),
+        np.ascontiguousarray(v, dtype=f64),
+        np.asarray(active, dtype=np.bool_),
+        np.ascontiguousarray(lim.fence_min, dtype=f64),
+        np.ascontiguousarray(lim.fence_max, dtype=f64),
+        float(lim.min_separation_m),
+        bool(lim.hold_on_separation),
+        float(g),
+        lim.min_thrust_to_weight * g,
+        lim.max_thrust_to_weight * g,
+        float(lim.max_tilt_rad),
+        float(xy_margin),
     )
-    return Safe(limited, changed, outside, close, dmin)
+    return Safe(limited, changed, outside, close, float(np.sqrt(d2min)))
+
+
+@jit
+def _make_safe(
+    accel: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    active: np.ndarray,
+    fence_min: np.ndarray,
+    fence_max: np.ndarray,
+    min_sep: float,
+    hold_on_separation: bool,
+    g: float,
+    f_min: float,
+    f_max: float,
+    tilt_max: float,
+    xy_margin: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    # Per vehicle: an active one outside the fence is steered back in (PD towards the nearest
+    # point inside), one too close to another and inside the fence brakes (if the mission holds
+    # on separation), then every column's thrust and tilt are limited (law.limit_thrust).
+    n = accel.shape[1]
+    close, d2min = _separation(p, active, min_sep)
+    outside = np.zeros(n, dtype=np.bool_)
+    changed = np.zeros(n, dtype=np.bool_)
+    limited = np.empty((3, n))
+    inside = np.empty(3)
+    for i in range(n):
+        a0, a1, a2 = accel[0, i], accel[1, i], accel[2, i]
+        if active[i]:
+            for k in range(3):
+                x = p[k, i]
+                c = fence_min[k] if x < fence_min[k] else x  # NaN stays NaN, as np.clip
+                inside[k] = fence_max[k] if c > fence_max[k] else c
+                outside[i] |= abs(inside[k] - x) > 0.0
+        if outside[i]:
+            a0 = FENCE_KP * (inside[0] - p[0, i]) - FENCE_KD * v[0, i]
+            a1 = FENCE_KP * (inside[1] - p[1, i]) - FENCE_KD * v[1, i]
+            a2 = FENCE_KP * (inside[2] - p[2, i]) - FENCE_KD * v[2, i]
+        elif hold_on_separation and close[i]:
+            a0, a1, a2 = -BRAKE_KD * v[0, i], -BRAKE_KD * v[1, i], -BRAKE_KD * v[2, i]
+        x0, x1, x2 = law.limit_thrust(a0, a1, a2, g, f_min, f_max, tilt_max, xy_margin)
+        limited[0, i], limited[1, i], limited[2, i] = x0, x1, x2
+        changed[i] = (
+            outside[i]
+            or (close[i] and hold_on_separation)
+            or abs(x0 - accel[0, i]) > 1e-9
+            or abs(x1 - accel[1, i]) > 1e-9
+            or abs(x2 - accel[2, i]) > 1e-9
+        )
+    return limited, changed, outside, close, d2min
 
 
 class Guarded(NamedTuple):
