@@ -181,6 +181,51 @@ def test_separation_agrees_with_every_pairwise_distance(n: int) -> None:
         assert 0 < close.sum() < n  # the case exercises both answers
 
 
+def _make_safe_by_numpy(
+    accel: np.ndarray, p: np.ndarray, v: np.ndarray, active: np.ndarray, lim: SafetyLimits
+) -> setpoints.Safe:
+    """The safety layer as numpy's array operations say it (the compiled one's reference)."""
+    a = accel.copy()
+    inside = np.clip(p, lim.fence_min[:, None], lim.fence_max[:, None])
+    outside = np.any(np.abs(inside - p) > 0.0, axis=0) & active
+    a[:, outside] = (
+        setpoints.FENCE_KP * (inside - p)[:, outside] - setpoints.FENCE_KD * v[:, outside]
+    )
+    close, dmin = setpoints.separation(p, active, lim.min_separation_m)
+    if lim.hold_on_separation:
+        a[:, close & ~outside] = -setpoints.BRAKE_KD * v[:, close & ~outside]
+    limited = setpoints.limit_thrust_vector(a, G, lim)
+    changed = outside | (close & lim.hold_on_separation)
+    with np.errstate(invalid="ignore"):
+        changed |= np.any(np.abs(limited - accel) > 1e-9, axis=0)
+    return setpoints.Safe(limited, changed, outside, close, dmin)
+
+
+def test_the_compiled_safety_layer_is_the_array_operations_to_the_bit() -> None:
+    """Random fleets half outside the fence, with close pairs, inactive vehicles whose states
+    or commands are NaN, held or not: every output identical."""
+    rng = np.random.default_rng(7)
+    seen = np.zeros(3, dtype=int)
+    for _ in range(300):
+        n = int(rng.integers(1, 30))
+        lim = limits(min_separation_m=rng.uniform(0.5, 6.0), hold_on_separation=rng.random() < 0.5)
+        p = rng.uniform(-12.0, 12.0, (3, n))
+        p[2] = rng.uniform(-3.0, 23.0, n)
+        edge = rng.random(n) < 0.3  # on the fence, or a hair either side of it
+        p[0, edge] = 10.0 + rng.choice([-1e-9, 0.0, 1e-9], int(edge.sum()))
+        v, accel = rng.normal(size=(3, n)), rng.normal(scale=rng.uniform(0.1, 30.0), size=(3, n))
+        active = rng.random(n) < 0.8
+        accel[:, ~active] = np.nan if rng.random() < 0.3 else accel[:, ~active]
+        p[:, ~active] = np.nan if rng.random() < 0.2 else p[:, ~active]
+        got = setpoints.make_safe(accel, p, v, active, G, lim)
+        want = _make_safe_by_numpy(accel, p, v, active, lim)
+        for x, y in zip(got[:4], want[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert got.min_distance_m == want.min_distance_m
+        seen += [want.outside_fence.any(), (want.too_close & ~want.outside_fence).any(), n > 1]
+    assert (seen > 30).all(), seen  # breaches, close pairs inside, pairs: all drawn
+
+
 # --- Issue 10: every setpoint bounded, and a last check before it goes out.
 
 
