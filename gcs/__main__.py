@@ -28,6 +28,7 @@ from gcs.mavlink import px4
 from gcs.mavlink.codec import load_signing_key
 from gcs.mavlink.urls import LinkError, parse_url
 from gcs.report import report_table
+from gcs.sequence import CONNECT_TIMEOUT_S
 from gcs.setpoints import COMMAND_KINDS
 from gcs.station import Options, Station, link_capacity
 
@@ -70,6 +71,15 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
         help="directory for flight.tlog, ticks.csv and report.json (default: logs/MISSION-TIME)",
     )
     p.add_argument("--no-arm", action="store_true", help="connect, check and stream; never arm")
+    p.add_argument(
+        "--connect-timeout",
+        type=_positive,
+        default=CONNECT_TIMEOUT_S,
+        metavar="S",
+        help=f"seconds to wait for every vehicle's heartbeat, state and parameters (default "
+        f"{CONNECT_TIMEOUT_S:g}; a SITL with a 3-D simulator, or an emulator's first start, "
+        "may need more)",
+    )
     p.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key")
     p.add_argument("--no-status", action="store_true", help="no live status table")
     p.add_argument(
@@ -200,6 +210,7 @@ def _options(
         streams=args.streams,
         second_paths=[_host_port(text) for text in args.second_path],
         state_rate_hz=args.state_rate,
+        connect_timeout_s=args.connect_timeout,
     )
     capacity = link_capacity(options)
     if args.state_rate is not None and capacity is not None:

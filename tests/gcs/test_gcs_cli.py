@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rich.console import Console
+from udp_ports import free_udp_ports
 
 from gcs import __version__
 from gcs.fleet import Fleet
@@ -58,6 +59,7 @@ def test_help_and_version() -> None:
         (["fly", TETRA, "--signing-key", "no-such-key"], "signing key no-such-key: cannot read"),
         (["fly", TETRA, "--command", "thrust"], "invalid choice: 'thrust'"),
         (["fly", TETRA, "--rate", "-5"], "expected a positive number"),
+        (["fly", TETRA, "--connect-timeout", "0"], "expected a positive number"),
         (["fly", TETRA, "--state-rate", "20"], "below the control rate (50 Hz)"),
         (
             ["fly", TETRA, "--state-rate", "100", "--link-bps", "57600"],
@@ -72,6 +74,22 @@ def test_user_mistakes_are_one_line_and_exit_2(
     assert out.returncode == 2, out.stderr
     assert message in out.stderr
     assert "Traceback" not in out.stderr
+
+
+@pytest.mark.timeout(120)
+def test_the_connect_timeout_is_the_operators(tmp_path: Path) -> None:
+    """Nobody answers on the port: the flight fails after --connect-timeout, naming every
+    silent vehicle, exit code 1, no traceback, the report written."""
+    port = free_udp_ports(1)
+    out = gcs(
+        "fly", TETRA, "--connect", f"udpin://127.0.0.1:{port}", "--connect-timeout", "1.5",
+        "--no-status", "--no-plot", "--log", str(tmp_path),
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr
+    assert "Traceback" not in out.stderr
+    assert "connect: vehicle 1 (slot 0): no HEARTBEAT" in out.stderr
+    assert "vehicle 4 (slot 3): no HEARTBEAT after 2 s" in out.stderr  # 1.5 s, as the step says
+    assert json.loads((tmp_path / "report.json").read_text())["phase"] == "failed"
 
 
 def test_bad_mission_file_names_file_and_key(tmp_path: Path) -> None:
