@@ -5,12 +5,12 @@ first HEARTBEAT."""
 
 from __future__ import annotations
 
-import numpy as np
-
 from gcs.bundled import missions_dir
-from gcs.core import law
-from gcs.core.formation import Formation
 from gcs.core.mission import load_mission
+from gcs.fleet import Fleet
+from gcs.mavlink import fastcodec, packer
+from gcs.mavlink.burst import Burst
+from gcs.sequence import Sequence
 from sim.emulator.fleet import EmulatedFleet, FleetOptions
 from sim.study import runner as study
 
@@ -18,13 +18,16 @@ from sim.study import runner as study
 def main() -> None:
     mission = load_mission(missions_dir() / "tetrahedron.toml")
     EmulatedFleet(mission.initial_positions, mission.sysids(), FleetOptions(), 0.0).warm_up()
-    n = mission.n
+    # The links' (serve's and fly's): without them a fresh container still compiled for 9 s
+    # before serving 254 vehicles over one port.
+    fastcodec.warm_up()
+    Burst.warm_up()
+    packer.warm_up()
     for name in ("paper", "improved"):
         m = mission.with_law(name)
         study.run(m.with_duration(0.01))
-        p = np.ascontiguousarray(m.initial_positions.T)
-        Formation(m).commands(0.0, p, np.zeros_like(p), np.zeros_like(p), np.ones(n, bool))
-    law.limit_thrust_vectors(np.zeros((3, n)), 9.81, 1.0, 19.6, 0.6, 0.3)  # the GCS safety layer
+        # fly's control tick: the law, the safety layer, the inversion, the state table
+        Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
 
 
 if __name__ == "__main__":
