@@ -95,8 +95,10 @@ from rich.console import Console
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from gcs import setpoints  # noqa: E402
 from gcs.clock import WallClock  # noqa: E402
-from gcs.core.formation import Formation  # noqa: E402
+from gcs.core import law, topology  # noqa: E402
+from gcs.core.formation import Formation, desired_states  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
 from gcs.mavlink import datagrams, packer, px4  # noqa: E402
 from gcs.mavlink.burst import Burst  # noqa: E402
@@ -725,6 +727,48 @@ def print_row(row: dict[str, Any]) -> None:
             )
 
 
+def kernel_costs(n: int) -> dict[str, float]:
+    """Median microseconds of one call of each compiled kernel of a formation tick, on the ring
+    of ``n`` vehicles at its initial positions, timed alone in a tight loop (warm caches)."""
+    mission = ring_mission(n)
+    form = Formation(mission)
+    setup = form.setup
+    p = np.ascontiguousarray(mission.initial_positions.T)
+    zero, active = np.zeros_like(p), np.ones(n, dtype=np.bool_)
+    a = topology.adjacency(p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active)
+    pd, vd, ad = desired_states(setup, 1.0)
+    lim = setpoints.SafetyLimits.from_mission(mission.limits)
+    g = mission.vehicle.gravity_mps2
+    calls = {
+        "adjacency": lambda: topology.adjacency(
+            p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active
+        ),
+        "position law": lambda: law.position_law(p, zero, zero, pd, vd, ad, a, setup.law, zero),
+        "spanning tree": lambda: topology.spanning_tree_root(a, active),
+        "safety layer": lambda: setpoints.make_safe(zero, p, zero, active, g, lim),
+        "Formation.commands": lambda: form.commands(1.0, p, zero, zero, active),
+    }
+    out = {}
+    for name, call in calls.items():
+        call()
+        runs = []
+        for _ in range(7):
+            t0 = time.perf_counter()
+            for _ in range(200):
+                call()
+            runs.append((time.perf_counter() - t0) / 200 * 1e6)
+        out[name] = float(np.median(runs))
+    return out
+
+
+def print_kernels(sizes: list[int]) -> None:
+    costs = {n: kernel_costs(n) for n in sizes}
+    print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; us per call, median of 7 x 200")
+    print("kernel | " + " | ".join(f"N={n}" for n in sizes))
+    for name in costs[sizes[0]]:
+        print(f"{name} | " + " | ".join(f"{costs[n][name]:.1f}" for n in sizes))
+
+
 def main() -> None:
     global STATE_RATE_HZ
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -746,6 +790,11 @@ def main() -> None:
         action="store_true",
         help="the station reads one recvfrom a datagram, never recvmmsg (to compare the two)",
     )
+    parser.add_argument(
+        "--kernels",
+        action="store_true",
+        help="only the compiled kernels of a formation tick, each timed alone (us per call)",
+    )
     parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -763,6 +812,9 @@ def main() -> None:
         return
     if any(not 1 <= n <= 254 for n in args.sizes):
         parser.error("--sizes: 1 to 254 vehicles (system ids 1..254; 255 is the GCS)")
+    if args.kernels:
+        print_kernels(args.sizes)
+        return
     print(
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz, "
         f"states at {STATE_RATE_HZ:g} Hz; {args.seconds:g} s per run"

@@ -28,7 +28,7 @@ from gcs.mavlink import px4
 from gcs.mavlink.codec import load_signing_key
 from gcs.mavlink.urls import LinkError, parse_url
 from gcs.report import report_table
-from gcs.sequence import CONNECT_TIMEOUT_S
+from gcs.sequence import CONNECT_STEP_TIMEOUT_S
 from gcs.setpoints import COMMAND_KINDS
 from gcs.station import Options, Station, link_capacity
 
@@ -74,10 +74,10 @@ def _add_flight_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--connect-timeout",
         type=_positive,
-        default=CONNECT_TIMEOUT_S,
+        default=CONNECT_STEP_TIMEOUT_S,
         metavar="S",
         help=f"seconds to wait for every vehicle's heartbeat, state and parameters (default "
-        f"{CONNECT_TIMEOUT_S:g}; a SITL with a 3-D simulator, or an emulator's first start, "
+        f"{CONNECT_STEP_TIMEOUT_S:g}; a SITL with a 3-D simulator, or an emulator's first start, "
         "may need more)",
     )
     p.add_argument("--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key")

@@ -128,7 +128,7 @@ ARM_RETRY_S = 0.5
 # Setpoint rate on the ground before take-off (MAVSDK streams at 20 Hz).
 IDLE_RATE_HZ = 20.0
 # Seconds for every vehicle to connect (heartbeat, state, parameters); gcs fly --connect-timeout.
-CONNECT_TIMEOUT_S = 30.0
+CONNECT_STEP_TIMEOUT_S = 30.0
 # How long a vehicle whose state went stale is still sent a brake setpoint (state age, s).
 BLIND_BRAKE_S = 1.0
 
@@ -139,7 +139,7 @@ class Config:
 
     command: CommandKind = "acceleration"
     arm: bool = True
-    connect_timeout_s: float = CONNECT_TIMEOUT_S
+    connect_timeout_s: float = CONNECT_STEP_TIMEOUT_S
     origin_wait_s: float = 3.0
     stream_s: float = 1.0
     mode_timeout_s: float = 5.0
@@ -318,7 +318,8 @@ class Sequence:
         blockers = [m for m in missing if m is not None]
         if blockers:
             if elapsed >= self.config.connect_timeout_s:
-                return self._fail(f"connect: {'; '.join(blockers)} after {elapsed:.0f} s"), (
+                after = self.config.connect_timeout_s
+                return self._fail(f"connect: {'; '.join(blockers)} after {after:g} s"), (
                     self._nothing()
                 )
             return None, self._nothing()

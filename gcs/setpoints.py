@@ -208,7 +208,7 @@ def make_safe(
         np.ascontiguousarray(accel, dtype=f64),
         np.ascontiguousarray(p, dtype=f64),
         np.ascontiguousarray(v, dtype=f64),
-        np.asarray(active, dtype=np.bool_),
+        np.ascontiguousarray(active, dtype=np.bool_),
         np.ascontiguousarray(lim.fence_min, dtype=f64),
         np.ascontiguousarray(lim.fence_max, dtype=f64),
         float(lim.min_separation_m),

@@ -48,7 +48,7 @@ from gcs.mavlink.link import Link
 from gcs.mavlink.packer import Batch
 from gcs.mavlink.urls import parse_url
 from gcs.report import Recorder, status_table
-from gcs.sequence import CONNECT_TIMEOUT_S, IDLE_RATE_HZ, Config, Sequence
+from gcs.sequence import CONNECT_STEP_TIMEOUT_S, IDLE_RATE_HZ, Config, Sequence
 from gcs.setpoints import CommandKind
 from gcs.vehicle import HANDLED_IDS, ORIGIN_FALLBACK_IDS, CommandBudget, Streams, Vehicle
 
@@ -102,7 +102,7 @@ class Options:
     # its tick: lower latency for more traffic.
     state_rate_hz: float | None = None
     second_paths: list[Addr] = field(default_factory=list)  # gcs.fleet: declared second paths
-    connect_timeout_s: float = CONNECT_TIMEOUT_S  # every vehicle connected, or the flight fails
+    connect_timeout_s: float = CONNECT_STEP_TIMEOUT_S  # all connected by then, or the flight fails
 
 
 def link_capacity(options: Options) -> float | None:

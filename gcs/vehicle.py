@@ -611,15 +611,22 @@ class Vehicle:
             self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, now, f"request {name}", msg_id)
 
     # ------------------------------------------------------------------ output
-    def command(self, command: int, now: float, label: str, *params: float) -> None:
-        """Queue COMMAND_LONG ``command`` (params padded with 0), tracked until its ACK."""
+    def command(
+        self, command: int, now: float, label: str, *params: float, first: bool = False
+    ) -> None:
+        """Queue COMMAND_LONG ``command`` (params padded with 0; ``first``: before the commands
+        waiting for their turn), tracked until its ACK."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         self._issued.add(command)
         self.acks.pop(command, None)
         msg = mavlink.MAVLink_command_long_message(
             self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, command, 0, *p
         )
-        self._pending.append(_Pending(msg, command, label, None))
+        pending = _Pending(msg, command, label, None)
+        if first:
+            self._pending.appendleft(pending)
+        else:
+            self._pending.append(pending)
         self._send_window(now)
 
     def _send_window(self, now: float) -> None:
@@ -654,15 +661,17 @@ class Vehicle:
         )
 
     def land(self, now: float) -> None:
-        """NAV_LAND with NaN position: PX4 lands where it is (AUTO.LAND, ACK 0). It supersedes
-        every other command queued or awaiting its ACK: an ARM still waiting for the fleet's
-        command budget would go first, and a DO_SET_MODE OFFBOARD retried after it would take
-        the vehicle out of AUTO.LAND."""
+        """NAV_LAND with NaN position: PX4 lands where it is (AUTO.LAND, ACK 0). It goes first,
+        and the mode changes and arming queued or awaiting their ACK are dropped: an ARM still
+        waiting for the fleet's command budget would have gone before it, and a DO_SET_MODE
+        OFFBOARD retried after it would take the vehicle out of AUTO.LAND. The stream rates
+        and requests keep their place; one NAV_LAND pending is enough."""
         self.commanded = False  # the mode change that follows is ours, not a takeover
-        for pending in [p for p in self._pending if p.command != mavlink.MAV_CMD_NAV_LAND]:
-            self._pending.remove(pending)
+        self._pending = deque(p for p in self._pending if p.command not in _SUPERSEDED_BY_LAND)
+        if self.awaiting(mavlink.MAV_CMD_NAV_LAND):
+            return
         nan = math.nan
-        self.command(mavlink.MAV_CMD_NAV_LAND, now, "land", 0, 0, 0, nan, nan, nan, nan)
+        self.command(mavlink.MAV_CMD_NAV_LAND, now, "land", 0, 0, 0, nan, nan, nan, nan, first=True)
 
     def send(self, msg: Message) -> None:
         """Queue a message that needs no ACK (setpoints)."""
@@ -746,6 +755,8 @@ def _enum_name(enum: type[IntEnum], value: int | None) -> str:
 # Sources of a local origin, worst first: PX4's own origin beats one derived from home, which
 # beats one derived from a position fix and the local position at the same moment.
 _ORIGIN_RANK = ("GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN")
+# What a landing cancels (Vehicle.land): the commands that would take it out of AUTO.LAND.
+_SUPERSEDED_BY_LAND = frozenset({mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_COMPONENT_ARM_DISARM})
 
 _HANDLERS = {
     "HEARTBEAT": Vehicle._on_heartbeat,

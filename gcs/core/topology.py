@@ -56,7 +56,9 @@ def spanning_tree_root(a: np.ndarray, among: np.ndarray | None = None) -> int | 
     in ``a``; None if there are none.
     """
     n = a.shape[0]
-    mask = np.ones(n, dtype=np.bool_) if among is None else np.asarray(among, dtype=np.bool_)
+    mask = np.ones(n, dtype=np.bool_) if among is None else np.ascontiguousarray(among, np.bool_)
+    if a.shape != (n, n) or mask.shape != (n,):  # the compiled search reads unchecked
+        raise ValueError(f"adjacency {a.shape} and vehicles {mask.shape}: expected (N, N), (N,)")
     root = _root_index(np.ascontiguousarray(a, dtype=np.float64), mask)
     return None if root < 0 else int(root)
 

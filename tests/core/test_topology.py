@@ -52,6 +52,8 @@ def test_spanning_tree_root_and_its_absence():
     assert topology.spanning_tree_root(LINKS, np.array([True, True, False])) == 1
     assert topology.spanning_tree_root(two_roots, np.array([True, False, True])) == 2
     assert topology.spanning_tree_root(two_roots, np.array([False, True, True])) is None
+    with pytest.raises(ValueError, match="expected"):  # read unchecked by the compiled search
+        topology.spanning_tree_root(LINKS, np.ones(2, dtype=bool))
 
 
 def _roots_by_closure(a: np.ndarray) -> set[int]:

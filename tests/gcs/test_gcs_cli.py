@@ -88,7 +88,7 @@ def test_the_connect_timeout_is_the_operators(tmp_path: Path) -> None:
     assert out.returncode == 1, out.stderr
     assert "Traceback" not in out.stderr
     assert "connect: vehicle 1 (slot 0): no HEARTBEAT" in out.stderr
-    assert "vehicle 4 (slot 3): no HEARTBEAT after 2 s" in out.stderr  # 1.5 s, as the step says
+    assert "vehicle 4 (slot 3): no HEARTBEAT after 1.5 s" in out.stderr
     assert json.loads((tmp_path / "report.json").read_text())["phase"] == "failed"
 
 

@@ -124,29 +124,35 @@ def test_retries_take_their_place_in_the_fleet_s_command_budget() -> None:
     assert sorted(p.attempts for v in (a, b) for p in v._pending) == [2] * 30
 
 
-def test_a_landing_supersedes_every_command_queued_or_unanswered() -> None:
-    """A DO_SET_MODE sent and unanswered, an ARM waiting for the fleet's budget: NAV_LAND goes
-    out at the next place in the budget, before the ARM would have, and neither is ever sent
-    or retried after it (a retried OFFBOARD would take the vehicle out of AUTO.LAND)."""
+def test_a_landing_goes_first_and_cancels_mode_changes_and_arming() -> None:
+    """A DO_SET_MODE sent and unanswered, an ARM and a stream rate waiting for the fleet's
+    budget: NAV_LAND goes out at the next place in the budget, first; the mode change and the
+    ARM are never sent or retried after it (a retried OFFBOARD would take the vehicle out of
+    AUTO.LAND), the stream rate still goes, a late ACK of the mode change is harmless, and a
+    second landing queues no second NAV_LAND."""
     budget = CommandBudget(1)
     v = Vehicle(1, 0, command_budget=budget, command_timeout_s=0.5)
     budget.refill()
     v.set_mode(px4.Px4Mode.OFFBOARD, 0.0)
     v.arm(0.0)  # no room left this tick
+    v.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0.0, "rate", 32, 20000)
     assert [m.command for m in v.drain()[0]] == [mavlink.MAV_CMD_DO_SET_MODE]
     v.land(0.01)
+    v.land(0.015)  # the refused-setpoint path, then the LAND step
+    v.handle(ack(mavlink.MAV_CMD_DO_SET_MODE, 4), 0.018)  # FAILED, for a command given up
     sent: list[int] = []
-    for k in range(1, 60):  # 1.2 s: past the set mode's timeout twice
+    for k in range(1, 100):  # 2 s: past every try of every command
         now = 0.02 * k
         budget.refill()
         v.heard(now)
         v.poll(now)
         sent += [m.command for m in v.drain()[0] if m.get_type() == "COMMAND_LONG"]
-    assert sent[0] == mavlink.MAV_CMD_NAV_LAND
-    assert set(sent) == {mavlink.MAV_CMD_NAV_LAND}  # retried, unanswered: only itself
-    assert not v.awaiting(mavlink.MAV_CMD_DO_SET_MODE) and not v.awaiting(
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-    )
+    land, rate = mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert sent[:2] == [land, rate]
+    assert set(sent) == {land, rate} and sent.count(rate) == 4  # unanswered: four tries each
+    assert sent.count(land) == 4  # one NAV_LAND, retried
+    assert not v.awaiting(mavlink.MAV_CMD_DO_SET_MODE)
+    assert not v.awaiting(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
 
 
 def test_decodes_state_and_ignores_other_components_heartbeats() -> None:
