@@ -57,6 +57,26 @@ def test_signed_coupling_is_the_laplacian_of_the_errors():
     np.testing.assert_allclose(cd, (v - vd) @ lap.T, atol=1e-12)
 
 
+def test_the_coupling_skips_the_zeros_of_a_to_the_bit():
+    """The sums over every j, zeros included, in the same order (plain Python floats, IEEE
+    doubles as compiled): the same bits as the sums that skip a_ij = 0."""
+    n = 9
+    p, v, pd, vd = (RNG.normal(size=(3, n)) for _ in range(4))
+    a = RNG.uniform(size=(n, n)) * (RNG.uniform(size=(n, n)) > 0.7)
+    c, cd, degree = law.coupling(p, v, pd, vd, a, False)
+    e, ed = (p - pd).tolist(), (v - vd).tolist()
+    for i in range(n):
+        d, s, sd = 0.0, [0.0] * 3, [0.0] * 3
+        for j in range(n):
+            d += a[i, j]
+            for k in range(3):
+                s[k] += a[i, j] * e[k][j]
+                sd[k] += a[i, j] * ed[k][j]
+        assert degree[i] == d
+        assert c[:, i].tolist() == [d * e[k][i] - s[k] for k in range(3)]
+        assert cd[:, i].tolist() == [d * ed[k][i] - sd[k] for k in range(3)]
+
+
 def test_literal_coupling_uses_the_absolute_value_of_eq_11():
     p = np.array([[0.0, 3.0], [0.0, 0.0], [0.0, 0.0]])
     pd = np.array([[0.0, 2.0], [0.0, 0.0], [0.0, 0.0]])  # delta_01 = -2 along x
