@@ -735,14 +735,18 @@ def kernel_costs(n: int) -> dict[str, float]:
     setup = form.setup
     p = np.ascontiguousarray(mission.initial_positions.T)
     zero, active = np.zeros_like(p), np.ones(n, dtype=np.bool_)
-    a = topology.adjacency(p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active)
+
+    def adjacency() -> np.ndarray:
+        return topology.adjacency(
+            p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active
+        )
+
+    a = adjacency()
     pd, vd, ad = desired_states(setup, 1.0)
     lim = setpoints.SafetyLimits.from_mission(mission.limits)
     g = mission.vehicle.gravity_mps2
     calls = {
-        "adjacency": lambda: topology.adjacency(
-            p, setup.links, setup.range_m, setup.adjacency_mode, setup.eta, active
-        ),
+        "adjacency": adjacency,
         "position law": lambda: law.position_law(p, zero, zero, pd, vd, ad, a, setup.law, zero),
         "spanning tree": lambda: topology.spanning_tree_root(a, active),
         "safety layer": lambda: setpoints.make_safe(zero, p, zero, active, g, lim),

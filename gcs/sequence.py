@@ -737,6 +737,7 @@ class Sequence:
             self.outbox.append(batch)
             return
         self.outbox.append(batch.take(codes == 0))
+        hovers = self.fleet.param_table()["MPC_THR_HOVER"]
         held, hover = [], []
         for sysid, code in zip(
             targets[codes != 0].tolist(), codes[codes != 0].tolist(), strict=True
@@ -749,7 +750,7 @@ class Sequence:
             if counts[kind] == 1:
                 self._say(f"vehicle {sysid}: setpoint refused ({kind}); holding it")
             since = self._refused_since.setdefault(sysid, now)
-            h = float(self.fleet.param_table()["MPC_THR_HOVER"][vehicle.slot])
+            h = float(hovers[vehicle.slot])
             held.append(sysid)
             hover.append(_DEFAULT_HOVER if inputs.hover_thrust(h) is not None else h)
             if vehicle.commanded and now - since >= self.config.refused_land_s:

@@ -231,5 +231,4 @@ class Formation:
             age,
         )
         self._sent = acc
-        tree = topology.spanning_tree_root(a, active) is not None
-        return Commands(acc, u1, eta_d, pd, vd, a, tree, p_now)
+        return Commands(acc, u1, eta_d, pd, vd, a, topology.has_spanning_tree(a, active), p_now)

@@ -155,9 +155,9 @@ def spanning_tree_roots(a: np.ndarray) -> np.ndarray:
     return np.flatnonzero(reached)
 
 
-def has_spanning_tree(a: np.ndarray) -> bool:
-    """Section 2.1, condition 1."""
-    return spanning_tree_root(a) is not None
+def has_spanning_tree(a: np.ndarray, among: np.ndarray | None = None) -> bool:
+    """Section 2.1, condition 1 (of the graph the vehicles ``among`` induce, if given)."""
+    return spanning_tree_root(a, among) is not None
 
 
 def laplacian_eigenvalues(a: np.ndarray) -> np.ndarray:
