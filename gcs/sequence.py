@@ -239,10 +239,10 @@ class Sequence:
         return self.phase in FINAL
 
     def warm_up(self) -> None:
-        """Run the law, the safety layer and the thrust inversion once on the initial positions,
-        and the state table's burst writer on nothing, so numba compiles them (seconds on a cold
-        cache) before any link opens: compiled in the first setpoint or formation tick they
-        would stall the event loop past PX4's offboard-loss timeout."""
+        """Run the law, the safety layer, the thrust inversion and the last check once on the
+        initial positions, and the state table's burst writer on nothing, so numba compiles
+        them (seconds on a cold cache) before any link opens: compiled in the first setpoint or
+        formation tick they would stall the event loop past PX4's offboard-loss timeout."""
         n = self.fleet.n
         p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
         zero = np.zeros_like(p)
@@ -250,6 +250,9 @@ class Sequence:
         cmd = self.formation.commands(0.0, p, zero, zero, active)
         self.guard.apply(cmd.accel, p, zero, active, ~active, None, np.zeros(n))
         self.guard.close, self.guard.outside, self.guard.breached = False, set(), set()
+        setpoints.accel_to_attitude(cmd.accel, np.zeros(n), self.guard.mass, self.g)
+        for kind in ("attitude", "acceleration"):  # the last check, of both messages
+            setpoints.refusals(setpoints.hold(kind, list(range(1, n + 1)), 0, 0.5))
         self.formation.reset()
         self.fleet.states.warm_up()
 

@@ -35,7 +35,6 @@ setpoint is never sent; :func:`hold` is sent in its place.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
@@ -199,10 +198,11 @@ def make_safe(
     g: float,
     lim: SafetyLimits,
     xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"],
+    tilt_max_rad: float | None = None,
 ) -> Safe:
     """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust,
     in one compiled call (it was a chain of numpy calls, each costing more than its work at
-    8 vehicles)."""
+    8 vehicles); ``tilt_max_rad``: a tilt limit in place of ``lim``'s."""
     f64 = np.float64
     limited, changed, outside, close, d2min = _make_safe(
         np.ascontiguousarray(accel, dtype=f64),
@@ -216,7 +216,7 @@ def make_safe(
         float(g),
         lim.min_thrust_to_weight * g,
         lim.max_thrust_to_weight * g,
-        float(lim.max_tilt_rad),
+        float(lim.max_tilt_rad if tilt_max_rad is None else tilt_max_rad),
         float(xy_margin),
     )
     return Safe(limited, changed, outside, close, float(np.sqrt(d2min)))
@@ -316,9 +316,10 @@ class Guard:
         ``xy_margin`` are the vehicles' own MPC_TILTMAX_AIR and MPC_THR_XY_MARG: the tilt
         commanded never exceeds what PX4 would fly."""
         limits = self.limits
-        if tilt_max_rad is not None and tilt_max_rad < limits.max_tilt_rad:
-            limits = dataclasses.replace(limits, max_tilt_rad=tilt_max_rad)
-        safe = make_safe(accel, p, v, active, self.g, limits, xy_margin)
+        tilt = (
+            limits.max_tilt_rad if tilt_max_rad is None else min(tilt_max_rad, limits.max_tilt_rad)
+        )
+        safe = make_safe(accel, p, v, active, self.g, limits, xy_margin, tilt)
         alarms: list[str] = []
         close = bool((safe.too_close & active).any())
         if close != self.close:
@@ -330,36 +331,111 @@ class Guard:
                 if close
                 else "separation restored"
             )
-        outside = set(np.flatnonzero(safe.outside_fence & active).tolist())
-        alarms += [
-            f"GEOFENCE: slot {k} outside the box, pulling it back"
-            for k in sorted(outside - self.outside)
-        ]
-        alarms += [
-            f"GEOFENCE: slot {k} back inside the box" for k in sorted(self.outside - outside)
-        ]
-        self.outside = outside
-        self.breached |= outside
-        limited = safe.accel.copy()
-        limited[:, blind] = limit_thrust_vector(-BRAKE_KD * v[:, blind], self.g, limits, xy_margin)
-        attitude, thrust = accel_to_attitude(limited, yaw, self.mass, self.g)
-        if law is not None:
-            use_law = ~safe.changed & ~blind
-            attitude = np.where(use_law & np.isfinite(law[0]), law[0], attitude)
-            thrust = np.where(use_law & np.isfinite(law[1]), law[1], thrust)
+        outside_now = safe.outside_fence & active
+        if self.outside or outside_now.any():
+            outside = set(np.flatnonzero(outside_now).tolist())
+            alarms += [
+                f"GEOFENCE: slot {k} outside the box, pulling it back"
+                for k in sorted(outside - self.outside)
+            ]
+            alarms += [
+                f"GEOFENCE: slot {k} back inside the box" for k in sorted(self.outside - outside)
+            ]
+            self.outside = outside
+            self.breached |= outside
+        n = safe.accel.shape[1]
+        law_attitude, law_u1 = (np.full((3, n), np.nan), np.full(n, np.nan)) if law is None else law
+        limited, attitude, thrust = _brake_and_invert(
+            safe.accel,
+            safe.changed,
+            np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(blind, dtype=np.bool_),
+            _yaws(yaw, n),
+            np.ascontiguousarray(law_attitude, dtype=np.float64),
+            np.ascontiguousarray(law_u1, dtype=np.float64),
+            float(self.mass),
+            float(self.g),
+            limits.min_thrust_to_weight * self.g,
+            limits.max_thrust_to_weight * self.g,
+            float(tilt),
+            float(xy_margin),
+        )
         return Guarded(limited, attitude, thrust, active | blind, alarms)
+
+
+@jit
+def _brake_and_invert(
+    accel: np.ndarray,
+    changed: np.ndarray,
+    v: np.ndarray,
+    blind: np.ndarray,
+    yaw: np.ndarray,
+    law_attitude: np.ndarray,
+    law_u1: np.ndarray,
+    mass: float,
+    g: float,
+    f_min: float,
+    f_max: float,
+    tilt_max: float,
+    xy_margin: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # A blind vehicle brakes on its last velocity (limited as every command is); then each
+    # column is inverted to attitude and thrust, and where the safety layer left the law's
+    # command alone (and it sees), the law's own finite attitude and U1 are kept instead.
+    n = accel.shape[1]
+    limited = accel.copy()
+    attitude = np.empty((3, n))
+    thrust = np.empty(n)
+    for i in range(n):
+        if blind[i]:
+            a0, a1, a2 = -BRAKE_KD * v[0, i], -BRAKE_KD * v[1, i], -BRAKE_KD * v[2, i]
+            x0, x1, x2 = law.limit_thrust(a0, a1, a2, g, f_min, f_max, tilt_max, xy_margin)
+            limited[0, i], limited[1, i], limited[2, i] = x0, x1, x2
+        phi, theta, u1 = _inverted(limited[0, i], limited[1, i], limited[2, i], yaw[i], mass, g)
+        use_law = not changed[i] and not blind[i]
+        for k, value in enumerate((phi, theta, yaw[i])):
+            own = law_attitude[k, i]
+            attitude[k, i] = own if use_law and np.isfinite(own) else value
+        thrust[i] = law_u1[i] if use_law and np.isfinite(law_u1[i]) else u1
+    return limited, attitude, thrust
 
 
 def accel_to_attitude(
     accel: np.ndarray, yaw: np.ndarray, mass: float, g: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Attitude (3, N) ENU/FLU ZYX and thrust U1 (N,) realising accelerations (3, N) at yaw psi:
-    the thrust vector f = m (a + g e_z) inverted by :func:`gcs.core.law.thrust_to_attitude`
-    (Eqs. 20-21 for a unit thrust direction), the one inversion of the project."""
-    f = mass * (np.asarray(accel, dtype=float) + np.array([[0.0], [0.0], [g]]))
-    yaw = np.ascontiguousarray(np.broadcast_to(yaw, (f.shape[1],)), dtype=float)
-    phi, theta = law.thrust_to_attitude(np.ascontiguousarray(f), yaw)
-    return np.stack([phi, theta, yaw]), np.linalg.norm(f, axis=0)
+    the thrust vector f = m (a + g e_z) inverted by :func:`gcs.core.law.tilt_angles` (Eqs.
+    20-21 for a unit thrust direction), the one inversion of the project (:func:`_inverted`)."""
+    a = np.ascontiguousarray(accel, dtype=np.float64)
+    return _accel_to_attitude(a, _yaws(yaw, a.shape[1]), float(mass), float(g))
+
+
+def _yaws(yaw: np.ndarray | float, n: int) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(yaw, (n,)), dtype=np.float64)
+
+
+@jit
+def _accel_to_attitude(
+    accel: np.ndarray, yaw: np.ndarray, mass: float, g: float
+) -> tuple[np.ndarray, np.ndarray]:
+    n = accel.shape[1]
+    attitude = np.empty((3, n))
+    thrust = np.empty(n)
+    for i in range(n):
+        phi, theta, u1 = _inverted(accel[0, i], accel[1, i], accel[2, i], yaw[i], mass, g)
+        attitude[0, i], attitude[1, i], attitude[2, i], thrust[i] = phi, theta, yaw[i], u1
+    return attitude, thrust
+
+
+@jit
+def _inverted(
+    a0: float, a1: float, a2: float, yaw: float, mass: float, g: float
+) -> tuple[float, float, float]:
+    # (roll, pitch, |f|) of f = m (a + g e_z). "+ 0.0" as numpy's broadcast sum adds it: a -0.0
+    # becomes +0.0, and atan2(-0.0, x < 0) is -pi where atan2(+0.0, x < 0) is pi.
+    f0, f1, f2 = mass * (a0 + 0.0), mass * (a1 + 0.0), mass * (a2 + g)
+    phi, theta = law.tilt_angles(f0, f1, f2, yaw)
+    return phi, theta, math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
 
 
 def normalised_thrust(thrust_n: np.ndarray, mass: float, g: float, hover: np.ndarray) -> np.ndarray:
@@ -554,40 +630,88 @@ REFUSALS: tuple[str | None, ...] = (
 def refusals(batch: Batch) -> np.ndarray:
     """Per row of ``batch``, as encoded (float32), the code in :data:`REFUSALS` of why it must
     not go out (the first check it fails, in that order), 0 if it may: every field finite,
-    thrust in [0, 1], a unit quaternion, what PX4 is to fly within bounds."""
-    r = batch.rows
+    thrust in [0, 1], a unit quaternion, what PX4 is to fly within bounds. One compiled pass
+    over the packed rows as they are (it was some forty numpy calls a tick)."""
     if batch.msgid == SET_ATTITUDE_TARGET:
-        q = r["q"].astype(float)
-        rates = np.stack([r[n] for n in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")])
-        finite = np.isfinite(q).all(axis=1) & np.isfinite(rates).all(axis=0)
-        finite &= np.isfinite(r["thrust"])
-        checks = [
-            ~finite,
-            np.abs(np.linalg.norm(q, axis=1) - 1.0) > QUATERNION_NORM_TOLERANCE,
-            ~((r["thrust"] >= 0.0) & (r["thrust"] <= 1.0)),
-        ]
-        first = 1
-    elif batch.msgid == SET_POSITION_TARGET_LOCAL_NED:
-        names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
-        v = np.stack([r[n] for n in names]).astype(float)
-        mask = r["type_mask"]
-        finite = np.isfinite(v).all(axis=0) & np.isfinite(r["yaw"])
-        bits = (px4.TYPEMASK_POSITION, px4.TYPEMASK_VELOCITY, px4.TYPEMASK_ACCELERATION)
-        used = [(mask & bit) == 0 for bit in bits]
-        checks = [
-            ~finite,
-            used[0] & (np.abs(v[0:3]).max(axis=0) > inputs.MAX_POSITION_M),
-            used[1] & (np.linalg.norm(v[3:6], axis=0) > MAX_VELOCITY_SETPOINT_MPS),
-            used[2] & (np.linalg.norm(v[6:9], axis=0) > MAX_ACCEL_SETPOINT_MPS2),
-            np.abs(r["yaw"]) > 2 * math.pi,
-        ]
-        first = 4
-    else:
-        return np.zeros(len(r), dtype=np.int64)
-    codes = np.zeros(len(r), dtype=np.int64)
-    with np.errstate(invalid="ignore"):
-        for code in reversed(range(len(checks))):  # the first failed check is the one named
-            codes[checks[code]] = first + code
+        return _attitude_refusals(batch.rows)
+    if batch.msgid == SET_POSITION_TARGET_LOCAL_NED:
+        return _position_refusals(
+            batch.rows,
+            inputs.MAX_POSITION_M,
+            MAX_VELOCITY_SETPOINT_MPS,
+            MAX_ACCEL_SETPOINT_MPS2,
+            _TWO_PI_F32,
+        )
+    return np.zeros(len(batch.rows), dtype=np.int64)
+
+
+# The yaw bound as float32 holds it: the check compares the float32 field with it, as sent.
+_TWO_PI_F32 = float(np.float32(2 * math.pi))
+
+
+@jit
+def _attitude_refusals(rows: np.ndarray) -> np.ndarray:
+    # Codes 1-3 of REFUSALS; every value widened to float64 first (numba's float() of a float32
+    # stays float32: a norm in single precision differed from numpy's at the tolerance).
+    codes = np.zeros(rows.shape[0], dtype=np.int64)
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        q = row["q"]
+        q0, q1, q2, q3 = np.float64(q[0]), np.float64(q[1]), np.float64(q[2]), np.float64(q[3])
+        thrust = np.float64(row["thrust"])
+        finite = (
+            np.isfinite(q0)
+            and np.isfinite(q1)
+            and np.isfinite(q2)
+            and np.isfinite(q3)
+            and np.isfinite(np.float64(row["body_roll_rate"]))
+            and np.isfinite(np.float64(row["body_pitch_rate"]))
+            and np.isfinite(np.float64(row["body_yaw_rate"]))
+            and np.isfinite(thrust)
+        )
+        if not finite:
+            codes[i] = 1
+        elif (
+            abs(math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3) - 1.0) > QUATERNION_NORM_TOLERANCE
+        ):
+            codes[i] = 2
+        elif not (thrust >= 0.0 and thrust <= 1.0):
+            codes[i] = 3
+    return codes
+
+
+@jit
+def _position_refusals(
+    rows: np.ndarray, max_position: float, max_velocity: float, max_accel: float, max_yaw: float
+) -> np.ndarray:
+    # Codes 4-8 of REFUSALS: a bound is checked only where type_mask says PX4 flies the field.
+    codes = np.zeros(rows.shape[0], dtype=np.int64)
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        x, y, z = np.float64(row["x"]), np.float64(row["y"]), np.float64(row["z"])
+        vx, vy, vz = np.float64(row["vx"]), np.float64(row["vy"]), np.float64(row["vz"])
+        ax, ay, az = np.float64(row["afx"]), np.float64(row["afy"]), np.float64(row["afz"])
+        yaw = np.float64(row["yaw"])
+        mask = int(row["type_mask"])
+        finite = True
+        for value in (x, y, z, vx, vy, vz, ax, ay, az, yaw):
+            finite = finite and np.isfinite(value)
+        if not finite:
+            codes[i] = 4
+        elif mask & px4.TYPEMASK_POSITION == 0 and max(abs(x), abs(y), abs(z)) > max_position:
+            codes[i] = 5
+        elif (
+            mask & px4.TYPEMASK_VELOCITY == 0
+            and math.sqrt(vx * vx + vy * vy + vz * vz) > max_velocity
+        ):
+            codes[i] = 6
+        elif (
+            mask & px4.TYPEMASK_ACCELERATION == 0
+            and math.sqrt(ax * ax + ay * ay + az * az) > max_accel
+        ):
+            codes[i] = 7
+        elif abs(yaw) > max_yaw:
+            codes[i] = 8
     return codes
 
 

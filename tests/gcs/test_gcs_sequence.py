@@ -231,12 +231,14 @@ def test_warm_up_compiles_every_kernel_of_a_formation_tick() -> None:
     multi-second stall of the event loop, past PX4's offboard-loss timeout)."""
     code = f"""
 from gcs import setpoints
-from gcs.core import formation, law, topology
+from gcs.core import formation, topology
 from gcs.fleet import Fleet
 from gcs.core.mission import load_mission
 from gcs.sequence import Sequence
 m = load_mission({str(MISSIONS / "cube.toml")!r})
-kernels = (formation.formation_step, law.limit_thrust_vectors, setpoints._make_safe)
+kernels = (formation.formation_step, setpoints._make_safe, setpoints._brake_and_invert)
+kernels += (setpoints._accel_to_attitude, setpoints._attitude_refusals)
+kernels += (setpoints._position_refusals,)
 assert not any(k.signatures for k in kernels), "compiled before warm_up"
 Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
 kernels += (topology._root_index,)  # also run by the mission's own checks, on loading

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs import setpoints
-from gcs.core import frames
+from gcs import inputs, setpoints
+from gcs.core import frames, law
 from gcs.mavlink import packer, px4
 from gcs.setpoints import SafetyLimits
 
@@ -292,6 +293,84 @@ def test_the_last_check_bounds_what_would_be_finite_but_absurd() -> None:
     ]
 
 
+def _refusals_by_numpy(batch: packer.Batch) -> np.ndarray:
+    """The last check as numpy's array operations say it (the compiled one's reference)."""
+    r = batch.rows
+    if batch.msgid == setpoints.SET_ATTITUDE_TARGET:
+        q = r["q"].astype(float)
+        rates = np.stack([r[n] for n in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")])
+        finite = np.isfinite(q).all(axis=1) & np.isfinite(rates).all(axis=0)
+        finite &= np.isfinite(r["thrust"])
+        checks = [
+            ~finite,
+            np.abs(np.linalg.norm(q, axis=1) - 1.0) > setpoints.QUATERNION_NORM_TOLERANCE,
+            ~((r["thrust"] >= 0.0) & (r["thrust"] <= 1.0)),
+        ]
+        first = 1
+    else:
+        names = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
+        v = np.stack([r[n] for n in names]).astype(float)
+        finite = np.isfinite(v).all(axis=0) & np.isfinite(r["yaw"])
+        bits = (px4.TYPEMASK_POSITION, px4.TYPEMASK_VELOCITY, px4.TYPEMASK_ACCELERATION)
+        used = [(r["type_mask"] & bit) == 0 for bit in bits]
+        checks = [
+            ~finite,
+            used[0] & (np.abs(v[0:3]).max(axis=0) > inputs.MAX_POSITION_M),
+            used[1] & (np.linalg.norm(v[3:6], axis=0) > setpoints.MAX_VELOCITY_SETPOINT_MPS),
+            used[2] & (np.linalg.norm(v[6:9], axis=0) > setpoints.MAX_ACCEL_SETPOINT_MPS2),
+            np.abs(r["yaw"]) > 2 * math.pi,  # float32 against 2 pi as float32 (NEP 50)
+        ]
+        first = 4
+    codes = np.zeros(len(r), dtype=np.int64)
+    with np.errstate(invalid="ignore"):
+        for code in reversed(range(len(checks))):
+            codes[checks[code]] = first + code
+    return codes
+
+
+def _edgy(rng: np.random.Generator, shape: tuple[int, ...], bounds: list[float]) -> np.ndarray:
+    """float32 values on, a float32 step either side of, and far from ``bounds``; NaN, inf."""
+    edges = np.array([b for x in bounds for b in (x, -x)], dtype=np.float32)
+    near = rng.choice(edges, shape)
+    near = np.where(rng.random(shape) < 0.5, near, np.nextafter(near, rng.choice([-1, 1], shape)))
+    values = rng.normal(scale=rng.choice([0.3, 3.0, 300.0, 3e5], shape)).astype(np.float32)
+    odd = rng.choice(np.array([np.nan, np.inf, -np.inf], dtype=np.float32), shape)
+    pick = rng.random(shape)
+    return np.where(pick < 0.35, near, np.where(pick < 0.97, values, odd)).astype(np.float32)
+
+
+def test_the_compiled_last_check_is_the_array_operations() -> None:
+    """Random rows of both messages, their fields on the bounds, a float32 step either side,
+    NaN and inf, every type_mask: the same code for every row as numpy's checks give."""
+    rng = np.random.default_rng(11)
+    seen: set[int] = set()
+    bounds = [inputs.MAX_POSITION_M, setpoints.MAX_VELOCITY_SETPOINT_MPS, 2 * math.pi]
+    for _ in range(200):
+        n = int(rng.integers(1, 40))
+        position = setpoints.hold("acceleration", list(range(1, n + 1)), 0, 0.5)
+        for name in ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz", "yaw"):
+            scale = {"v": 1 / math.sqrt(3), "a": 5 / math.sqrt(3)}.get(name[0], 1.0)
+            position.rows[name] = _edgy(rng, (n,), [b * scale for b in bounds])
+        masks = [px4.TYPEMASK_ACCEL_ONLY, px4.TYPEMASK_VELOCITY_ONLY, 2496]
+        position.rows["type_mask"] = np.where(
+            rng.random(n) < 0.7, rng.choice(masks, n), rng.integers(0, 1 << 16, n)
+        )
+        attitude = setpoints.hold("attitude", list(range(1, n + 1)), 0, 0.5)
+        unit = rng.normal(size=(n, 4))
+        unit /= np.linalg.norm(unit, axis=1, keepdims=True)
+        stretch = 1.0 + rng.choice([0.0, 1e-3, -1e-3, 2e-3, 0.5], (n, 1))
+        attitude.rows["q"] = np.where(
+            rng.random((n, 4)) < 0.05, _edgy(rng, (n, 4), [1.0]), unit * stretch
+        )
+        attitude.rows["thrust"] = _edgy(rng, (n,), [0.0, 1.0])
+        attitude.rows["body_yaw_rate"] = np.where(rng.random(n) < 0.05, np.nan, 0.0)
+        for batch in (position, attitude):
+            got = setpoints.refusals(batch)
+            np.testing.assert_array_equal(got, _refusals_by_numpy(batch))
+            seen |= set(got.tolist())
+    assert seen == set(range(len(setpoints.REFUSALS))), seen  # every code drawn
+
+
 # --- Issue 11: the PX4 parameters the setpoints depend on are the vehicles' own.
 
 
@@ -332,3 +411,76 @@ def test_the_guard_never_commands_more_tilt_than_the_vehicles_fly() -> None:
     )
     tilt = np.degrees(np.arccos(np.cos(out.attitude[0]) * np.cos(out.attitude[1])))
     assert tilt[0] == pytest.approx(20.0, abs=1e-6) and tilt[1] == pytest.approx(0.0)
+
+
+def _guard_by_numpy(
+    accel: np.ndarray,
+    p: np.ndarray,
+    v: np.ndarray,
+    active: np.ndarray,
+    blind: np.ndarray,
+    law_out: tuple[np.ndarray, np.ndarray] | None,
+    yaw: np.ndarray,
+    lim: SafetyLimits,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The guard's blind brake, inversion and use of the law's own attitude as numpy's array
+    operations say them (the compiled one's reference)."""
+    safe = _make_safe_by_numpy(accel, p, v, active, lim)
+    limited = safe.accel.copy()
+    limited[:, blind] = setpoints.limit_thrust_vector(-setpoints.BRAKE_KD * v[:, blind], G, lim)
+    f = 0.5 * (limited + np.array([[0.0], [0.0], [G]]))
+    phi, theta = law.thrust_to_attitude(np.ascontiguousarray(f), yaw)
+    attitude, thrust = np.stack([phi, theta, yaw]), np.linalg.norm(f, axis=0)
+    if law_out is not None:
+        use_law = ~safe.changed & ~blind
+        attitude = np.where(use_law & np.isfinite(law_out[0]), law_out[0], attitude)
+        thrust = np.where(use_law & np.isfinite(law_out[1]), law_out[1], thrust)
+    return limited, attitude, thrust
+
+
+def test_the_compiled_guard_is_the_array_operations_to_the_bit() -> None:
+    """Random fleets with blind vehicles, laws with NaN angles or none, signed zeros, a tilt
+    limit of the vehicles' own: the guard's accelerations, attitudes and thrusts identical, and
+    accel_to_attitude's too."""
+    rng = np.random.default_rng(5)
+    drawn = np.zeros(3, dtype=int)
+    for _ in range(300):
+        n = int(rng.integers(1, 30))
+        tilt = float(np.radians(rng.uniform(10.0, 50.0)))
+        lim = limits(max_tilt_rad=tilt, hold_on_separation=rng.random() < 0.5)
+        p = rng.uniform(-12.0, 12.0, (3, n))
+        v = rng.normal(scale=3.0, size=(3, n))
+        accel = rng.normal(scale=rng.uniform(0.1, 30.0), size=(3, n))
+        accel[rng.random((3, n)) < 0.1] = -0.0
+        active = rng.random(n) < 0.7
+        blind = ~active & (rng.random(n) < 0.6)
+        yaw = rng.uniform(-math.pi, math.pi, n)
+        law_out = None
+        if rng.random() < 0.8:
+            law_att = rng.normal(size=(3, n))
+            law_att[rng.random((3, n)) < 0.1] = np.nan
+            law_u1 = np.where(rng.random(n) < 0.1, np.nan, rng.uniform(1.0, 10.0, n))
+            law_out = (law_att, law_u1)
+        own = float(np.radians(rng.uniform(10.0, 50.0)))
+        guard = setpoints.Guard(limits(hold_on_separation=lim.hold_on_separation), 0.5, G)
+        guard.limits = dataclasses.replace(guard.limits, max_tilt_rad=max(tilt, own))
+        got = guard.apply(accel, p, v, active, blind, law_out, yaw, min(tilt, own))
+        want = _guard_by_numpy(
+            accel,
+            p,
+            v,
+            active,
+            blind,
+            law_out,
+            yaw,
+            lim if tilt < own else dataclasses.replace(lim, max_tilt_rad=own),
+        )
+        for x, y in zip((got.accel, got.attitude, got.thrust_n), want, strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(got.mask, active | blind)
+        eta, u1 = setpoints.accel_to_attitude(accel, yaw, 0.5, G)
+        f = 0.5 * (accel + np.array([[0.0], [0.0], [G]]))
+        np.testing.assert_array_equal(eta[:2], np.stack(law.thrust_to_attitude(f, yaw)))
+        np.testing.assert_array_equal(u1, np.linalg.norm(f, axis=0))
+        drawn += [blind.any(), law_out is not None, (active & ~blind).any()]
+    assert (drawn > 50).all(), drawn
