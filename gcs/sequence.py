@@ -247,7 +247,7 @@ class Sequence:
         p = np.ascontiguousarray(self.fleet.initial_positions.T, dtype=float)
         zero = np.zeros_like(p)
         active = np.ones(n, dtype=np.bool_)
-        cmd = self.formation.commands(0.0, p, zero, zero, active)
+        cmd = self.formation.commands(0.0, p, zero, zero, active, np.zeros(n), 0.0)
         self.guard.apply(cmd.accel, p, zero, active, ~active, None, np.zeros(n))
         self.guard.close, self.guard.outside, self.guard.breached = False, set(), set()
         setpoints.accel_to_attitude(cmd.accel, np.zeros(n), self.guard.mass, self.g)

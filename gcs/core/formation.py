@@ -6,6 +6,7 @@ ground station (gcs.station, every control tick), so the law flown is the law st
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -162,6 +163,27 @@ def formation_step(
     return acc, u1, eta_d, pd, vd, a, obs, p_now
 
 
+@jit
+def sample_steps(
+    sampled: np.ndarray, last: np.ndarray, now: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dt, age) (N,) from when each vehicle's state arrived, ``sampled``, and at the previous
+    call, ``last``: dt the time between them (0: no new sample, or none before; inf: the clock
+    went backwards, a reboot, which restarts the observers as a gap does), age how old each
+    state is at ``now`` within [0, MAX_EXTRAPOLATION_S] (0 where unknown: ``now`` NaN)."""
+    n = sampled.shape[0]
+    dt = np.zeros(n)
+    age = np.zeros(n)
+    for i in range(n):
+        step = sampled[i] - last[i]
+        if np.isfinite(step):
+            dt[i] = np.inf if step < 0.0 else step
+        since = now - sampled[i]
+        if not np.isnan(since):
+            age[i] = min(max(since, 0.0), MAX_EXTRAPOLATION_S)
+    return dt, age
+
+
 class Formation:
     """The formation law of one mission, called once per control tick by the ground station;
     it keeps the observers' state from one tick to the next."""
@@ -202,20 +224,13 @@ class Formation:
         the vehicle's time_boot_ms, which a spoofed or rebooted vehicle can move), so the
         observers step on samples, not ticks, and each state is brought to ``now`` (the GCS
         time of this tick) before use (None: every state is new at every call, and current)."""
-        age = np.zeros(self.n)
         if sampled_at is None:
             step = 0.0 if self._last_t is None else max(float(t) - self._last_t, 0.0)
-            dt = np.full(self.n, step)
+            dt, age = np.full(self.n, step), np.zeros(self.n)
         else:
-            sampled = np.asarray(sampled_at, dtype=float)
-            dt = np.where(
-                np.isfinite(sampled - self._last_sample), sampled - self._last_sample, 0.0
-            )
-            # A clock that went backwards (a reboot) restarts the observers, as a gap does.
-            dt = np.where(dt < 0.0, np.inf, dt)
+            sampled = np.ascontiguousarray(sampled_at, dtype=np.float64)
+            dt, age = sample_steps(sampled, self._last_sample, math.nan if now is None else now)
             self._last_sample = sampled
-            if now is not None:
-                age = np.clip(np.nan_to_num(now - sampled), 0.0, MAX_EXTRAPOLATION_S)
         self._last_t = float(t)
         acc, u1, eta_d, pd, vd, a, self.observer, p_now = formation_step(
             self.setup,

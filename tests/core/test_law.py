@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gcs.core import law
+from gcs.core import formation, law
 from gcs.core.formation import law_params
 from gcs.core.mission import load_mission
 
@@ -127,3 +127,27 @@ def test_sqrt_surface_is_continuous_and_monotone():
     f, fp = np.array([law.sqrt_surface(x, 1.5) for x in xi]).T
     assert np.all(np.diff(f) > 0)
     np.testing.assert_allclose(np.gradient(f, xi)[1:-1], fp[1:-1], rtol=2e-2)
+
+
+def test_the_sample_steps_are_the_array_operations() -> None:
+    """formation.sample_steps against numpy's expressions it replaced, on samples that are new,
+    repeated, missing (NaN), infinite, from a clock that went backwards, ahead of ``now``,
+    and with ``now`` unknown (NaN): the observers' steps and the states' ages identical."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        n = int(rng.integers(1, 20))
+        last = rng.choice([np.nan, 0.0, 1.0, 2.0], n) + rng.uniform(0.0, 0.05, n)
+        sampled = last + rng.choice([0.0, 0.02, -0.5, 0.3], n)
+        odd = rng.random(n) < 0.2
+        sampled[odd] = rng.choice([np.nan, np.inf, -np.inf], int(odd.sum()))
+        now = float(rng.choice([np.nan, 2.0, 0.5]))
+        dt, age = formation.sample_steps(sampled, last, now)
+        want_dt = np.where(np.isfinite(sampled - last), sampled - last, 0.0)
+        want_dt = np.where(want_dt < 0.0, np.inf, want_dt)
+        want_age = (
+            np.zeros(n)
+            if np.isnan(now)
+            else np.clip(np.nan_to_num(now - sampled), 0.0, formation.MAX_EXTRAPOLATION_S)
+        )
+        np.testing.assert_array_equal(dt, want_dt)
+        np.testing.assert_array_equal(age, want_age)

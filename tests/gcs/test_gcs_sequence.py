@@ -238,7 +238,7 @@ from gcs.sequence import Sequence
 m = load_mission({str(MISSIONS / "cube.toml")!r})
 kernels = (formation.formation_step, setpoints._make_safe, setpoints._brake_and_invert)
 kernels += (setpoints._accel_to_attitude, setpoints._attitude_refusals)
-kernels += (setpoints._position_refusals,)
+kernels += (setpoints._position_refusals, formation.sample_steps)
 assert not any(k.signatures for k in kernels), "compiled before warm_up"
 Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
 kernels += (topology._root_index,)  # also run by the mission's own checks, on loading
