@@ -75,6 +75,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import io
 import json
 import math
@@ -100,9 +101,9 @@ from gcs.clock import WallClock  # noqa: E402
 from gcs.core import law, topology  # noqa: E402
 from gcs.core.formation import Formation, desired_states  # noqa: E402
 from gcs.core.mission import Mission, load_mission, parse_mission  # noqa: E402
-from gcs.mavlink import datagrams, packer, px4  # noqa: E402
+from gcs.mavlink import datagrams, packer, px4, sendmmsg  # noqa: E402
 from gcs.mavlink.burst import Burst  # noqa: E402
-from gcs.mavlink.codec import GCS_SYSTEM_ID, Addr  # noqa: E402
+from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Addr  # noqa: E402
 from gcs.mavlink.datagrams import BATCH  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
@@ -773,6 +774,48 @@ def print_kernels(sizes: list[int]) -> None:
         print(f"{name} | " + " | ".join(f"{costs[n][name]:.1f}" for n in sizes))
 
 
+async def send_costs(n: int) -> dict[str, float]:
+    """Median microseconds to send one tick's setpoints to ``n`` vehicles behind one address
+    (a MAVLink router, the emulator's shared port) through the station's socket
+    (gcs.mavlink.datagrams.DatagramSocket.send_frames): a sendto each, and sendmmsg
+    (gcs.mavlink.sendmmsg), taking turns; the receiver is emptied between sends, untimed."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, datagrams.RECEIVE_BUFFER)
+    tx = await datagrams.DatagramSocket.open(None, local=("127.0.0.1", 0))
+    tx.pace(True)  # nothing comes back: no reader
+    batch = setpoints.hold("acceleration", list(range(1, n + 1)), 0, 0.5)
+    data, ends = packer.frames(batch, [0] * n, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    target = rx.getsockname()
+    runs: dict[str, list[float]] = {"sendto": [], "sendmmsg": []}
+    burst = sendmmsg.SEND_BURST
+    try:
+        for _ in range(300):
+            for name, runs_of in runs.items():
+                sendmmsg.SEND_BURST = burst if name == "sendmmsg" else sys.maxsize
+                with contextlib.suppress(BlockingIOError):
+                    while rx.recv(datagrams.MAX_DATAGRAM):
+                        pass
+                t0 = time.perf_counter()
+                sent = tx.send_frames(data, ends, target)
+                runs_of.append((time.perf_counter() - t0) * 1e6)
+                assert sent == n, f"{name}: {sent} of {n} sent"
+    finally:
+        sendmmsg.SEND_BURST = burst
+        tx.close()
+        rx.close()
+    return {name: float(np.median(times)) for name, times in runs.items()}
+
+
+def print_sends(sizes: list[int]) -> None:
+    costs = {n: asyncio.run(send_costs(n)) for n in sizes}
+    print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; us per tick, median of 300")
+    print("send | " + " | ".join(f"N={n}" for n in sizes))
+    for name in costs[sizes[0]]:
+        print(f"{name} | " + " | ".join(f"{costs[n][name]:.0f}" for n in sizes))
+
+
 def main() -> None:
     global STATE_RATE_HZ
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -799,6 +842,11 @@ def main() -> None:
         action="store_true",
         help="only the compiled kernels of a formation tick, each timed alone (us per call)",
     )
+    parser.add_argument(
+        "--sends",
+        action="store_true",
+        help="only a tick's setpoints sent to one address, sendto each beside sendmmsg (us)",
+    )
     parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -818,6 +866,9 @@ def main() -> None:
         parser.error("--sizes: 1 to 254 vehicles (system ids 1..254; 255 is the GCS)")
     if args.kernels:
         print_kernels(args.sizes)
+        return
+    if args.sends:
+        print_sends(args.sizes)
         return
     print(
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz, "

@@ -109,6 +109,12 @@ class Burst:
             start = stop
 
 
+def split(data: bytes, ends: list[int]) -> list[bytes]:
+    """The datagrams ``data[ends[k-1]:ends[k]]`` (end to end, as gcs.mavlink.packer frames
+    them), one bytes object each."""
+    return [data[start:end] for start, end in zip([0, *ends], ends, strict=False)]
+
+
 def gather(slots: np.ndarray, slot: int, lengths: np.ndarray, addrs: list[Addr]) -> Burst:
     """The burst of datagram ``k`` in ``slots[k * slot:][:lengths[k]]`` (recvmmsg's buffers)."""
     starts = np.arange(len(lengths), dtype=np.int64) * slot

@@ -26,6 +26,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar, cast
 
+from gcs.mavlink import burst
 from gcs.mavlink.codec import Addr
 from gcs.mavlink.datagrams import DatagramSocket
 from gcs.mavlink.urls import LinkError
@@ -99,6 +100,10 @@ class _Carrier:
             (k for k, packet in enumerate(packets) if not self.send(packet, target)), len(packets)
         )
 
+    def send_frames(self, data: bytes, ends: list[int], target: Addr) -> int:
+        """:meth:`send_all` of the packets ``data[ends[k-1]:ends[k]]`` (frames end to end)."""
+        return self.send_all(burst.split(data, ends), target)
+
     def pace(self, paced: bool) -> bool:
         """Read only when told (:meth:`read_now`) if ``paced``; False if this carrier cannot
         (a byte stream: it reads as bytes come, and a split packet waits for its rest)."""
@@ -151,6 +156,9 @@ class _Datagrams(_Carrier):
 
     def send_all(self, packets: list[bytes], target: Addr) -> int:
         return 0 if self.socket is None else self.socket.send_all(packets, target)
+
+    def send_frames(self, data: bytes, ends: list[int], target: Addr) -> int:
+        return 0 if self.socket is None else self.socket.send_frames(data, ends, target)
 
     def pace(self, paced: bool) -> bool:
         if self.socket is None or not self.socket.can_pace:

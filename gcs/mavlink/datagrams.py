@@ -30,6 +30,11 @@ far more than its work (cold caches: about 200 us of CPU to take one vehicle's t
 against 35 us in a tight loop), and a fleet that sends at its own times wakes the station once
 per datagram or two. Pacing is the station's decision (gcs.station: it needs the kernel's
 buffer to hold a period's traffic).
+
+Sending a batch (:meth:`DatagramSocket.send_frames`: a tick's setpoints, frames end to end) of
+:data:`gcs.mavlink.sendmmsg.SEND_BURST` datagrams or more to one address takes one ``sendmmsg``
+per 1,024 (Linux, IPv4), where a ``sendto`` each was a third of the station's sending time at
+254 vehicles.
 """
 
 from __future__ import annotations
@@ -38,8 +43,8 @@ import asyncio
 import socket
 from collections.abc import Callable
 
-from gcs.mavlink import recvmmsg
-from gcs.mavlink.burst import Addr, Burst
+from gcs.mavlink import recvmmsg, sendmmsg
+from gcs.mavlink.burst import Addr, Burst, split
 
 OnDatagram = Callable[[bytes, Addr], None]
 OnBatch = Callable[[Burst], None]
@@ -79,6 +84,7 @@ class DatagramSocket:
         self._loop: asyncio.AbstractEventLoop | None = None  # watching the socket (add_reader)
         self.paced = False  # read by its owner (read_now), not on readiness
         self.bursts: recvmmsg.BurstReader | None = None  # after a burst (Linux, IPv4)
+        self.writer: sendmmsg.BurstWriter | None = None  # from a large send on (Linux, IPv4)
 
     @classmethod
     async def open(
@@ -270,9 +276,26 @@ class DatagramSocket:
             sent += 1
         return sent
 
+    def send_frames(self, data: bytes, ends: list[int], addr: Addr | None = None) -> int:
+        """:meth:`send_all` of the datagrams ``data[ends[k-1]:ends[k]]`` (frames end to end, as
+        gcs.mavlink.packer.frames makes them): with sendmmsg from :data:`sendmmsg.SEND_BURST`
+        datagrams on (gcs.mavlink.sendmmsg: the same datagrams and count; errors counted once a
+        call at most)."""
+        sock = self.sock
+        if sock is None or (addr is None and not self.connected):
+            return 0
+        if len(ends) >= sendmmsg.SEND_BURST and sendmmsg.available(sock):
+            if self.writer is None:
+                self.writer = sendmmsg.BurstWriter(sock)
+            if self.writer.aim(None if self.connected else addr):
+                sent, errors = self.writer.send(data, ends)
+                self.errors += errors
+                return sent
+        return self.send_all(split(data, ends), addr)
+
     def close(self) -> None:
         sock, self.sock = self.sock, None
-        self.bursts = None  # its buffers go with it
+        self.bursts = self.writer = None  # their buffers go with it
         reader, self._reader = self._reader, None
         loop, self._loop = self._loop, None
         if sock is None:

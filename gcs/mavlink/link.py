@@ -333,10 +333,11 @@ class Link:
         for target, chosen in rows.items():
             part = batch if len(chosen) == len(batch) else batch.take(chosen)
             seqs = self._codec(target).take_seqs(len(chosen))
-            packets = packer.packets(part, seqs, self.system_id, self.component_id)
-            went = self.carrier.send_all(packets, target)
-            if self.tlog is not None:
-                self.tlog.write_all(packets[:went])
+            data, ends = packer.frames(part, seqs, self.system_id, self.component_id)
+            went = self.carrier.send_frames(data, ends, target)
+            if self.tlog is not None and went:
+                bounds = np.array([0, *ends[:went]])
+                self.tlog.write_spans(np.frombuffer(data, np.uint8), bounds[:-1], np.diff(bounds))
             sent += went
         self.sent += sent
         return sent

@@ -32,6 +32,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.core.jit import jit
+from gcs.mavlink.burst import split
 from gcs.mavlink.fastcodec import _x25
 
 # MAVLink field types as numpy's little-endian, unaligned scalars.
@@ -116,8 +117,7 @@ def frames(
 
 def packets(batch: Batch, seqs: list[int], sysid: int | list[int], compid: int) -> list[bytes]:
     """:func:`frames`, one bytes object per row (one datagram each)."""
-    data, ends = frames(batch, seqs, sysid, compid)
-    return [data[start:end] for start, end in zip([0, *ends], ends, strict=False)]
+    return split(*frames(batch, seqs, sysid, compid))
 
 
 @jit

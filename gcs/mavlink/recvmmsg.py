@@ -41,7 +41,8 @@ MAX_ADDRESSES = 4096  # address tuples cached; a flood from more ports starts th
 
 # struct mmsghdr on 64-bit Linux: struct msghdr (name, namelen, iov, iovlen, control,
 # controllen, flags; the last three stay zero) then the datagram's length.
-_HEADER = np.dtype(
+# struct mmsghdr on 64-bit little-endian Linux (gcs.mavlink.sendmmsg's too).
+MMSGHDR = np.dtype(
     {
         "names": ["name", "namelen", "iov", "iovlen", "msg_len"],
         "formats": ["<u8", "<u4", "<u8", "<u8", "<u4"],
@@ -49,25 +50,27 @@ _HEADER = np.dtype(
         "itemsize": 64,
     }
 )
-_SOCKADDR_IN = 16  # sizeof(struct sockaddr_in)
+SOCKADDR_IN = 16  # sizeof(struct sockaddr_in)
 
 
-def _libc_recvmmsg() -> Callable[..., int] | None:
-    """libc's recvmmsg, on a 64-bit little-endian Linux (the layout of :data:`_HEADER`)."""
+def libc_mmsg(name: str) -> Callable[..., int] | None:
+    """libc's ``recvmmsg`` or ``sendmmsg``, on a 64-bit little-endian Linux (the layout of
+    :data:`MMSGHDR`); None elsewhere. recvmmsg's last argument, a timeout, is passed None."""
     if not sys.platform.startswith("linux") or ctypes.sizeof(ctypes.c_void_p) != 8:
         return None
     if sys.byteorder != "little":
         return None
     try:
-        call = ctypes.CDLL(None, use_errno=True).recvmmsg
+        call = getattr(ctypes.CDLL(None, use_errno=True), name)
     except (OSError, AttributeError):
         return None
-    call.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int, ctypes.c_void_p]
+    timeout = [ctypes.c_void_p] if name == "recvmmsg" else []
+    call.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int, *timeout]
     call.restype = ctypes.c_int
     return call
 
 
-_recvmmsg = _libc_recvmmsg()
+_recvmmsg = libc_mmsg("recvmmsg")
 
 
 def available(sock: socket.socket) -> bool:
@@ -83,17 +86,17 @@ class BurstReader:
         self.fd = sock.fileno()
         batch = PER_CALL
         self._data = np.zeros(batch * SLOT, dtype=np.uint8)  # calloc: pages resident on use
-        self._names = np.zeros((batch, _SOCKADDR_IN), dtype=np.uint8)
+        self._names = np.zeros((batch, SOCKADDR_IN), dtype=np.uint8)
         # family, port and address: the first 8 bytes of a sockaddr_in, as one key
         self._keys = self._names.view("<u8")[:, 0]
         self._iov = np.zeros((batch, 2), dtype=np.uint64)  # struct iovec: base, length
         self._iov[:, 0] = self._data.ctypes.data + np.arange(batch, dtype=np.uint64) * SLOT
         self._iov[:, 1] = SLOT
-        self._headers = np.zeros(batch, dtype=_HEADER)
+        self._headers = np.zeros(batch, dtype=MMSGHDR)
         self._headers["name"] = (
-            self._names.ctypes.data + np.arange(batch, dtype=np.uint64) * _SOCKADDR_IN
+            self._names.ctypes.data + np.arange(batch, dtype=np.uint64) * SOCKADDR_IN
         )
-        self._headers["namelen"] = _SOCKADDR_IN
+        self._headers["namelen"] = SOCKADDR_IN
         self._headers["iov"] = (
             self._iov.ctypes.data + np.arange(batch, dtype=np.uint64) * self._iov.strides[0]
         )
@@ -116,7 +119,7 @@ class BurstReader:
             raise OSError(code, os.strerror(code))  # Connection{Refused,Reset}Error by errno
         headers = self._headers[:n]
         lengths = headers["msg_len"].astype(np.int64)
-        headers["namelen"] = _SOCKADDR_IN  # the kernel wrote each one's length there
+        headers["namelen"] = SOCKADDR_IN  # the kernel wrote each one's length there
         addresses, known = self._addresses, self._addresses.get
         if len(addresses) > MAX_ADDRESSES:
             addresses.clear()

@@ -16,8 +16,8 @@ from udp_ports import free_udp_ports
 from waiting import until
 
 from gcs.core.mission import load_mission
-from gcs.mavlink import carriers, datagrams, recvmmsg
-from gcs.mavlink.burst import Burst
+from gcs.mavlink import carriers, datagrams, recvmmsg, sendmmsg
+from gcs.mavlink.burst import Burst, split
 from gcs.mavlink.datagrams import BURST, DatagramSocket
 from gcs.mavlink.link import Link
 from gcs.mavlink.urls import parse_url
@@ -297,3 +297,68 @@ async def test_the_station_reads_on_arrival_when_a_period_fills_half_its_buffer(
     finally:
         tx.close()
         link.close()
+
+
+def _frames(sizes: list[int], rng: random.Random) -> tuple[bytes, list[int]]:
+    """Random datagrams of ``sizes`` end to end, and where each ends."""
+    parts = [rng.randbytes(size) for size in sizes]
+    return b"".join(parts), list(itertools.accumulate(len(p) for p in parts))
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+@pytest.mark.skipif(not sendmmsg.available(socket.socket()), reason="sendmmsg: Linux, IPv4")
+async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order() -> None:
+    """gcs.mavlink.sendmmsg: from SEND_BURST datagrams on, one call sends what the sendto loop
+    sends, to an address and on a connected socket, more than PER_CALL of them too; a small
+    batch and a host name keep the loop."""
+    rng = random.Random(4)
+    got: list[bytes] = []
+    rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
+    tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
+    out = await DatagramSocket.open(None, remote=("127.0.0.1", rx.port))
+    try:
+        sent: list[bytes] = []
+        for sock, addr, sizes in (
+            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(300)]),
+            (out, None, [1] + [rng.randrange(1, 300) for _ in range(40)] + [1500]),
+            (tx, ("127.0.0.1", rx.port), [9] * (sendmmsg.SEND_BURST - 1)),  # the loop's
+            (tx, ("localhost", rx.port), [7] * 40),  # a name: sendto resolves it
+        ):
+            data, ends = _frames(sizes, rng)
+            assert sock.send_frames(data, ends, addr) == len(ends)
+            sent += split(data, ends)
+            total = len(sent)
+            await until(lambda total=total: len(got) == total)
+        assert got == sent
+        assert tx.writer is not None and out.writer is not None
+        monkey = sendmmsg.BurstWriter(tx.sock)  # type: ignore[arg-type]
+        monkey.aim(("127.0.0.1", rx.port))
+        many = [3] * (sendmmsg.PER_CALL + 5)  # two calls
+        data, ends = _frames(many, rng)
+        assert monkey.send(data, ends) == (len(many), 0)
+        await until(lambda: len(got) == len(sent) + len(many))
+        assert got[len(sent) :] == split(data, ends)
+    finally:
+        for sock in (rx, tx, out):
+            sock.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+@pytest.mark.skipif(not sendmmsg.available(socket.socket()), reason="sendmmsg: Linux, IPv4")
+async def test_a_batch_to_a_closed_port_is_counted_not_fatal() -> None:
+    """An ICMP error told on a sendmmsg is counted and the batch still goes (nobody listens:
+    every datagram is counted as sent, as the sendto loop counts them)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        dead = probe.getsockname()
+    out = await DatagramSocket.open(None, remote=dead)
+    out.pace(True)  # no reader: only a send can tell the error
+    try:
+        data, ends = _frames([20] * 40, random.Random(1))
+        assert out.send_frames(data, ends) == 40  # the first: ICMP comes back
+        await until(lambda: out.send_frames(data, ends) == 40 and out.errors >= 1)
+        assert out.writer is not None
+    finally:
+        out.close()
