@@ -76,6 +76,10 @@ class _Pacing:
     total: int
 
 
+# A link, the rows of a batch it sends (None: all) and their addresses (Station._send_batch).
+_SendTo = tuple[Link, list[int] | None, list[Addr]]
+
+
 def default_urls(n: int) -> list[str]:
     """PX4 SITL's multi-instance layout: listen on 14540 + i for instance i (capped at 14549)."""
     ports = dict.fromkeys(px4.api_remote_port(i) for i in range(n))
@@ -170,6 +174,8 @@ class Station:
         self.routes: dict[int, tuple[Link, Addr]] = {}
         # Per link, (system id, address) -> slot of a vehicle pinned there (_admit_state).
         self._pinned: dict[Link, dict[tuple[int, Addr], int]] = {}
+        self._route_changes = 0  # how often a vehicle's route changed: _send_batch's plan key
+        self._send_plan: tuple[tuple[bytes, int], list[_SendTo]] | None = None
         self.tlog: Tlog | None = None
         self.events: IO[str] | None = None  # every notice and step, as it came
         self.digest = Digest(mission.n)
@@ -333,6 +339,7 @@ class Station:
             return None
         if self.routes.get(sysid) != (link, addr):
             self._pinned.clear()  # a vehicle moved: its states are admitted afresh
+            self._route_changes += 1
         self.routes[sysid] = (link, addr)
         for text in self.fleet.repinned:
             self.console.print(f"[yellow]{text}[/]")
@@ -371,17 +378,27 @@ class Station:
             self.digest.add(notice, now)
 
     def _send_batch(self, batch: Batch) -> None:
-        """One tick's setpoints, each to its vehicle's route: one packing per link."""
-        rows: dict[Link, tuple[list[int], list[Addr]]] = {}
-        routes = self.routes
-        for k, sysid in enumerate(batch.rows["target_system"].tolist()):
-            route = routes.get(sysid)
-            if route is not None:
-                chosen, addrs = rows.setdefault(route[0], ([], []))
-                chosen.append(k)
-                addrs.append(route[1])
-        for link, (chosen, addrs) in rows.items():
-            link.send_batch(batch if len(chosen) == len(batch) else batch.take(chosen), addrs)
+        """One tick's setpoints, each to its vehicle's route: one packing per link. Which rows
+        go where is worked out again only when the rows' vehicles or a route changed: in a
+        steady flight it is the same every tick (a loop over 254 rows, 0.1 ms)."""
+        targets = batch.rows["target_system"]
+        key = (targets.tobytes(), self._route_changes)
+        if self._send_plan is None or self._send_plan[0] != key:
+            rows: dict[Link, tuple[list[int], list[Addr]]] = {}
+            routes = self.routes
+            for k, sysid in enumerate(targets.tolist()):
+                route = routes.get(sysid)
+                if route is not None:
+                    chosen, addrs = rows.setdefault(route[0], ([], []))
+                    chosen.append(k)
+                    addrs.append(route[1])
+            plan = [
+                (link, None if len(chosen) == len(batch) else chosen, addrs)
+                for link, (chosen, addrs) in rows.items()
+            ]
+            self._send_plan = (key, plan)
+        for link, some, to in self._send_plan[1]:
+            link.send_batch(batch if some is None else batch.take(some), to)
 
     def _flush(self) -> None:
         """Send every queued message; log every notice, print the digest's lines."""

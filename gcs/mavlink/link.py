@@ -325,14 +325,18 @@ class Link:
         if self.signing_key is not None or self.carrier.stream:
             return sum(self.send(m, a) for m, a in zip(packer.messages(batch), addrs, strict=True))
         where = {addr: self.carrier.target(addr) for addr in dict.fromkeys(addrs)}
-        rows: dict[Addr, list[int]] = {}  # by target, each in batch order
-        for k, addr in enumerate(addrs):
-            if (target := where[addr]) is not None:
-                rows.setdefault(target, []).append(k)
+        if len(where) == 1:  # every row to one place (a router, a shared port): no loop
+            only = next(iter(where.values()))
+            parts = [] if only is None else [(only, batch)]
+        else:
+            rows: dict[Addr, list[int]] = {}  # by target, each in batch order
+            for k, addr in enumerate(addrs):
+                if (target := where[addr]) is not None:
+                    rows.setdefault(target, []).append(k)
+            parts = [(t, batch if len(c) == len(batch) else batch.take(c)) for t, c in rows.items()]
         sent = 0
-        for target, chosen in rows.items():
-            part = batch if len(chosen) == len(batch) else batch.take(chosen)
-            seqs = self._codec(target).take_seqs(len(chosen))
+        for target, part in parts:
+            seqs = self._codec(target).take_seqs(len(part))
             data, ends = packer.frames(part, seqs, self.system_id, self.component_id)
             went = self.carrier.send_frames(data, ends, target)
             if self.tlog is not None and went:

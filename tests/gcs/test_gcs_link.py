@@ -500,6 +500,40 @@ async def test_a_compiled_heartbeat_admits_the_messages_behind_it(tmp_path: Path
         assert station.fleet.dropped_by_kind(SPOOFED) == 0
 
 
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_setpoints_follow_a_vehicle_that_moved(tmp_path: Path) -> None:
+    """The station works out where a tick's setpoints go once and keeps it while nothing
+    changes; a lost vehicle heard again from a new address gets the same rows there at once."""
+    from gcs import setpoints
+
+    seen = [0, 0]
+
+    def setpoints_at(k: int) -> int:
+        """How many setpoints peer ``k`` has had so far."""
+        socks[k].setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            while data := socks[k].recv(65535):
+                for msg in mavlink.MAVLink(None).parse_buffer(data) or []:
+                    seen[k] += msg.get_msgId() == setpoints.SET_POSITION_TARGET_LOCAL_NED
+        return seen[k]
+
+    async with tetrahedron_station(tmp_path, 2) as (station, port, socks):
+        vehicle = station.fleet.by_sysid[1]
+        batch = setpoints.hold("acceleration", [1], 0, 0.5)
+        socks[0].sendto(raw_packet(heartbeat(), 1), ("127.0.0.1", port))
+        await until(lambda: 1 in station.routes, 5.0, "the first heartbeat")
+        station._send_batch(batch)
+        station._send_batch(batch)
+        await until(lambda: setpoints_at(0) == 2, 5.0, "two setpoints at the first port")
+        vehicle.lost = True
+        socks[1].sendto(raw_packet(heartbeat(), 1), ("127.0.0.1", port))
+        await until(lambda: station.routes[1][1] == socks[1].getsockname(), 5.0, "the move")
+        station._send_batch(batch)
+        await until(lambda: setpoints_at(1) == 1, 5.0, "the setpoint at the new port")
+        assert setpoints_at(0) == 2
+
+
 def test_a_heartbeat_beside_a_bad_frame_admits_the_states_behind_it() -> None:
     """A HEARTBEAT in a datagram with a corrupt frame (pymavlink's, whole) and a clean state
     behind it in the same burst (decoded compiled): the heartbeat is taken first, so a first one

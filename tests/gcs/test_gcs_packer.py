@@ -18,7 +18,7 @@ from test_gcs_link import KEY, tlog_messages
 from udp_ports import free_udp_ports
 
 from gcs import setpoints
-from gcs.mavlink import packer
+from gcs.mavlink import packer, sendmmsg
 from gcs.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, PeerCodec, Tlog
 from gcs.mavlink.link import Link
 from gcs.mavlink.urls import parse_url
@@ -139,3 +139,36 @@ async def test_a_batch_over_udp_arrives_as_messages_in_order(tmp_path: Path, sig
     assert (decoded[a][1].get_signed() if signed else False) == signed
     logged = tlog_messages(tmp_path / "out.tlog")
     assert [m.get_type() for m in logged].count("SET_POSITION_TARGET_LOCAL_NED") == 3
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_a_large_batch_to_one_address_arrives_whole_and_is_logged(tmp_path: Path) -> None:
+    """A tick's setpoints for a fleet behind one address (a router, a shared port): one
+    datagram a row in order, sequence numbers going on, each in the tlog (gcs.mavlink.sendmmsg
+    sends them where it can)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.setblocking(False)
+        tlog = Tlog(tmp_path / "out.tlog")
+        link = await Link(
+            parse_url(f"udpin://127.0.0.1:{free_udp_ports(1)}"), lambda *_: None, tlog=tlog
+        ).open()
+        n = 3 * sendmmsg.SEND_BURST
+        try:
+            batch = setpoints.hold("acceleration", list(range(1, n + 1)), 77, 0.5)
+            assert link.send_batch(batch, [rx.getsockname()] * n) == n
+            loop = asyncio.get_running_loop()
+            async with asyncio.timeout(5):
+                got = [await loop.sock_recv(rx, 512) for _ in range(n)]
+            by_sendmmsg = link.carrier.socket.writer is not None  # type: ignore[attr-defined]
+            assert by_sendmmsg == sendmmsg.available(rx)
+        finally:
+            link.close()
+            tlog.close()
+    peer = PeerCodec(1, 1, None)
+    decoded = [peer.decode(d)[0][0] for d in got]
+    assert [m.get_seq() for m in decoded] == list(range(n))
+    assert [m.target_system for m in decoded] == list(range(1, n + 1))
+    logged = tlog_messages(tmp_path / "out.tlog")
+    assert [m.target_system for m in logged] == list(range(1, n + 1))
