@@ -171,15 +171,15 @@ class Fleet:
     def poll(self, now: float) -> None:
         """:meth:`Vehicle.poll` for each vehicle, in slot order, that it would change at ``now``:
         one :attr:`Vehicle.busy`, or silent for lost_after_s, or whose state is older than
-        stale_after_s. The last two are read off the state table for all at once, where a
-        call per vehicle cost 0.3 ms a tick at 254 vehicles."""
+        stale_after_s. All three are read off the state table for all at once, where a call
+        per vehicle cost 0.3 ms a tick at 254 vehicles (asking each whether it was busy, 0.1)."""
         table = self.states
         silent = ~table.lost & ~(now - table.heard_at <= self._lost_after_s)  # NaN: never heard
         age = now - np.minimum(table.p_at, table.eta_at)
         aging = ~table.stale & (age > self._stale_after_s)  # NaN: no state yet
-        due = set(np.flatnonzero(silent | aging).tolist())
-        for slot, vehicle in enumerate(self.slots):
-            if vehicle is not None and (slot in due or vehicle.busy):
+        for slot in np.flatnonzero(silent | aging | table.busy).tolist():
+            vehicle = self.slots[slot]
+            if vehicle is not None:
                 vehicle.poll(now)
 
     def heard(self, slots: np.ndarray, now: float) -> list[int]:

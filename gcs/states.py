@@ -35,6 +35,7 @@ class StateTable:
     # read them for every vehicle at once):
     heard_at: np.ndarray  # (n,) GCS time anything last came from it (s), NaN before
     lost: np.ndarray  # (n,) bool: silent for its lost_after_s (Vehicle.poll)
+    busy: np.ndarray  # (n,) bool: Vehicle.busy, set as it may become so, kept by its poll
 
     @classmethod
     def empty(cls, n: int) -> StateTable:
@@ -48,6 +49,7 @@ class StateTable:
             np.zeros(n, dtype=bool),
             np.zeros(n, dtype=bool),
             np.full(n, np.nan),
+            np.zeros(n, dtype=bool),
             np.zeros(n, dtype=bool),
         )
 

@@ -627,6 +627,7 @@ class Vehicle:
             self._pending.appendleft(pending)
         else:
             self._pending.append(pending)
+        self.states.busy[self.row] = True
         self._send_window(now)
 
     def _send_window(self, now: float) -> None:
@@ -685,7 +686,10 @@ class Vehicle:
     @property
     def busy(self) -> bool:
         """Whether :meth:`poll` has work besides the link's and the state's age: commands
-        awaiting their ACK or a place in the window, or parameters still to read."""
+        awaiting their ACK or a place in the window, or parameters still to read. The state
+        table's ``busy`` row says it for the fleet: set by every command queued (a connection
+        queues its stream rates and requests, so its parameters to read are polled from then
+        on), and to this by every poll."""
         return bool(self._pending) or self._params_unread
 
     def poll(self, now: float) -> None:
@@ -733,6 +737,7 @@ class Vehicle:
             self.stale = True
             self.stale_events += 1
             self._note("warning", f"state stale (no position/attitude for {self.stale_after_s} s)")
+        self.states.busy[self.row] = self.busy
 
 
 def _origin_from(

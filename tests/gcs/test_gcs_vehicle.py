@@ -10,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs import inputs
+from gcs.fleet import Fleet
 from gcs.mavlink import px4
 from gcs.vehicle import CommandBudget, Vehicle
 
@@ -193,6 +194,52 @@ def test_command_retries_with_confirmation_then_gives_up() -> None:
     out, notices = v.drain()
     assert out == [] and "no COMMAND_ACK after 3 tries" in notices[0].text
     assert v.ack(400) is None
+
+
+def test_the_fleet_polls_the_vehicles_with_work_and_only_those() -> None:
+    """Fleet.poll reads who is busy off the state table: a vehicle whose command is unanswered
+    is retried, one whose parameters are unread is asked again, through the fleet alone; once
+    answered, neither is polled (its row says so after its last poll)."""
+    fleet = Fleet(3, [1, 2, 3], np.zeros((3, 3)), command_timeout_s=0.5, param_period_s=1.0)
+    heard = fleet.states.heard_at
+    commanding, reading, idle = fleet.slots
+    assert commanding is not None and reading is not None and idle is not None
+    for vehicle in fleet.slots:
+        assert vehicle is not None
+        vehicle.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), 0.0)
+        while asked := [m for m in vehicle.drain()[0] if m.get_type() == "COMMAND_LONG"]:
+            for m in asked:  # the connection's stream rates and requests, answered
+                vehicle.handle(ack(m.command, 0), 0.0)
+    for name in px4.READ_PARAMS:  # all but one vehicle's parameters read
+        for vehicle in (commanding, idle):
+            vehicle.handle(param(name, px4.PARAM_DEFAULTS[name][1]), 0.0)
+    heard[:] = 0.0
+    fleet.poll(0.0)  # a first poll: each settles its row
+    for vehicle in fleet.slots:
+        assert vehicle is not None
+        vehicle.drain()
+    assert fleet.states.busy.tolist() == [False, True, False]
+    commanding.arm(0.0)
+    commanding.drain()
+    assert fleet.states.busy.tolist() == [True, True, False]
+    heard[:] = 1.0
+    fleet.poll(1.0)
+    retried = [m for m in commanding.drain()[0] if m.get_type() == "COMMAND_LONG"]
+    assert [(m.command, m.confirmation) for m in retried] == [(400, 1)]
+    asked = [m for m in reading.drain()[0] if m.get_type() == "PARAM_REQUEST_READ"]
+    assert {m.param_id for m in asked} == set(px4.READ_PARAMS)
+    commanding.handle(ack(400, 0), 1.1)
+    for name in px4.READ_PARAMS:
+        reading.handle(param(name, px4.PARAM_DEFAULTS[name][1]), 1.1)
+    heard[:] = 2.0
+    fleet.poll(2.0)
+    assert not fleet.states.busy.any()
+    polled = []
+    for vehicle in fleet.slots:
+        assert vehicle is not None
+        vehicle.poll = polled.append  # type: ignore[method-assign,assignment]
+    fleet.poll(2.1)
+    assert polled == []
 
 
 def test_acks_resolve_commands_and_foreign_acks_are_ignored() -> None:
