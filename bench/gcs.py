@@ -1,7 +1,10 @@
 """The ground station's 50 Hz loop, PX4's default and minimal stream sets, beside MAVSDK's.
 
 ``python -m bench gcs [--sizes 8 64 254] [--streams px4 minimal] [--seconds 5] [--json FILE]
-[--no-mavsdk] [--state-rate 50] [--recvfrom]`` (or ``python bench/gcs.py ...``).
+[--no-mavsdk] [--state-rate 50] [--recvfrom]`` (or ``python bench/gcs.py ...``);
+``--kernels``: only a formation tick's compiled kernels, each timed alone; ``--sends``: only a
+tick's setpoints sent to one address, a sendto each beside one sendmmsg (gcs.mavlink.sendmmsg);
+``--parts``: only the station's latency run, the thread CPU of each part of its loop a tick.
 ``--state-rate HZ``: the vehicles send LOCAL_POSITION_NED and ATTITUDE at that rate, and the
 station asks for it, as ``gcs fly --state-rate`` does (default 50; 100 halves how long a state
 waits for its tick). ``--recvfrom``: the station's socket reads one datagram a system call, as
@@ -108,6 +111,7 @@ from gcs.mavlink.datagrams import BATCH  # noqa: E402
 from gcs.mavlink.fastcodec import HotStates  # noqa: E402
 from gcs.mavlink.link import Link  # noqa: E402
 from gcs.mavlink.urls import parse_url  # noqa: E402
+from gcs.report import Recorder  # noqa: E402
 from gcs.sequence import Phase, Sequence  # noqa: E402
 from gcs.station import Options, Station  # noqa: E402
 from gcs.vehicle import Vehicle  # noqa: E402
@@ -816,6 +820,61 @@ def print_sends(sizes: list[int]) -> None:
         print(f"{name} | " + " | ".join(f"{costs[n][name]:.0f}" for n in sizes))
 
 
+# The parts of the station's loop --parts times (class, method), the nested ones indented.
+PARTS: dict[str, tuple[type, str]] = {
+    "read the link (Station._read_paced)": (Station, "_read_paced"),
+    "  decode and take (Link.received_datagrams)": (Link, "received_datagrams"),
+    "control tick (Sequence.tick)": (Sequence, "tick"),
+    "  formation law (Formation.commands)": (Formation, "commands"),
+    "  safety layer (Guard.apply)": (setpoints.Guard, "apply"),
+    "  encode, last check (Sequence._send)": (Sequence, "_send"),
+    "send (Station._flush)": (Station, "_flush"),
+    "log the tick (Recorder.record)": (Recorder, "record"),
+}
+
+
+def part_costs(n: int, seconds: float, streams: str) -> dict[str, float]:
+    """Thread CPU microseconds per control tick of each part of the station's loop (:data:`PARTS`)
+    in :func:`latency`'s run, as the live process spends it (cold caches after every sleep:
+    more than the sans-I/O tick cost's tight loop), and that run's ``cpu_pct``. Each part is
+    timed by a wrapper (about a microsecond a call of its own): the median call, times its
+    calls a tick (the warm-up's and the connection's few calls do not weigh)."""
+    times: dict[str, list[float]] = {label: [] for label in PARTS}
+    originals = [(cls, name, getattr(cls, name)) for cls, name in PARTS.values()]
+
+    def timed(label: str, method: Any) -> Any:
+        def part(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.thread_time()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                times[label].append(time.thread_time() - t0)
+
+        return part
+
+    for label, (cls, name) in PARTS.items():
+        setattr(cls, name, timed(label, getattr(cls, name)))
+    try:
+        cpu = asyncio.run(latency(n, seconds, streams))["cpu_pct"]
+    finally:
+        for cls, name, method in originals:
+            setattr(cls, name, method)
+    ticks = max(len(times["control tick (Sequence.tick)"]), 1)
+    per_tick = {
+        label: float(np.median(t)) * 1e6 * len(t) / ticks if t else 0.0
+        for label, t in times.items()
+    }
+    return per_tick | {"cpu_pct": cpu}
+
+
+def print_parts(sizes: list[int], streams: list[str], seconds: float) -> None:
+    costs = {(n, s): part_costs(n, seconds, s) for n in sizes for s in streams}
+    print(f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; thread CPU us per tick")
+    print("part | " + " | ".join(f"N={n} {s}" for n, s in costs))
+    for label in [*PARTS, "cpu_pct"]:
+        print(f"{label} | " + " | ".join(f"{c[label]:.0f}" for c in costs.values()))
+
+
 def main() -> None:
     global STATE_RATE_HZ
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -847,6 +906,11 @@ def main() -> None:
         action="store_true",
         help="only a tick's setpoints sent to one address, sendto each beside sendmmsg (us)",
     )
+    parser.add_argument(
+        "--parts",
+        action="store_true",
+        help="only the station's latency run, the thread CPU of each part of its loop a tick",
+    )
     parser.add_argument("--emit", nargs=4, help=argparse.SUPPRESS)
     parser.add_argument("--mavsdk", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -869,6 +933,9 @@ def main() -> None:
         return
     if args.sends:
         print_sends(args.sizes)
+        return
+    if args.parts:
+        print_parts(args.sizes, args.streams, args.seconds)
         return
     print(
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; control rate {RATE_HZ:g} Hz, "

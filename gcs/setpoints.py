@@ -140,25 +140,6 @@ _PARAM_NAMES = (
 )
 
 
-def limit_thrust_vector(
-    accel: np.ndarray, g: float, lim: SafetyLimits, xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"]
-) -> np.ndarray:
-    """Clip accelerations (3, N) so thrust and tilt stay within the limits.
-
-    PX4's allocation (PositionControl, MPC_THR_XY_MARG = ``xy_margin``): vertical first, but up
-    to a margin of the maximum thrust stays reserved for the horizontal part, so a saturated
-    climb still steers.
-    """
-    return law.limit_thrust_vectors(
-        np.ascontiguousarray(accel, dtype=float),
-        g,
-        lim.min_thrust_to_weight * g,
-        lim.max_thrust_to_weight * g,
-        lim.max_tilt_rad,
-        xy_margin,
-    )
-
-
 def separation(p: np.ndarray, active: np.ndarray, min_sep: float) -> tuple[np.ndarray, float]:
     """(too_close (N,), smallest distance between active vehicles) for positions (3, N)."""
     close, d2min = _separation(np.ascontiguousarray(p, dtype=np.float64), active, float(min_sep))
@@ -199,16 +180,24 @@ def make_safe(
     lim: SafetyLimits,
     xy_margin: float = _DEFAULT["MPC_THR_XY_MARG"],
     tilt_max_rad: float | None = None,
+    blind: np.ndarray | None = None,
 ) -> Safe:
     """The safety layer over the fleet (shared ENU frame): fence, separation, tilt and thrust,
     in one compiled call (it was a chain of numpy calls, each costing more than its work at
-    8 vehicles); ``tilt_max_rad``: a tilt limit in place of ``lim``'s."""
+    8 vehicles); ``tilt_max_rad``: a tilt limit in place of ``lim``'s; the ``blind`` vehicles
+    (commanded, their state just gone stale) brake on their last velocity instead.
+
+    Tilt and thrust: PX4's allocation (PositionControl, MPC_THR_XY_MARG = ``xy_margin``),
+    vertical first, but up to a margin of the maximum thrust stays reserved for the horizontal
+    part, so a saturated climb still steers (:func:`gcs.core.law.limit_thrust`)."""
     f64 = np.float64
+    n = np.shape(accel)[1]
     limited, changed, outside, close, d2min = _make_safe(
         np.ascontiguousarray(accel, dtype=f64),
         np.ascontiguousarray(p, dtype=f64),
         np.ascontiguousarray(v, dtype=f64),
         np.ascontiguousarray(active, dtype=np.bool_),
+        np.zeros(n, dtype=np.bool_) if blind is None else np.ascontiguousarray(blind, np.bool_),
         np.ascontiguousarray(lim.fence_min, dtype=f64),
         np.ascontiguousarray(lim.fence_max, dtype=f64),
         float(lim.min_separation_m),
@@ -228,6 +217,7 @@ def _make_safe(
     p: np.ndarray,
     v: np.ndarray,
     active: np.ndarray,
+    blind: np.ndarray,
     fence_min: np.ndarray,
     fence_max: np.ndarray,
     min_sep: float,
@@ -238,9 +228,10 @@ def _make_safe(
     tilt_max: float,
     xy_margin: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-    # Per vehicle: an active one outside the fence is steered back in (PD towards the nearest
-    # point inside), one too close to another and inside the fence brakes (if the mission holds
-    # on separation), then every column's thrust and tilt are limited (law.limit_thrust).
+    # Per vehicle: a blind one brakes on its last velocity; an active one outside the fence is
+    # steered back in (PD towards the nearest point inside), one too close to another and
+    # inside the fence brakes (if the mission holds on separation); then every column's thrust
+    # and tilt are limited (law.limit_thrust).
     n = accel.shape[1]
     close, d2min = _separation(p, active, min_sep)
     outside = np.zeros(n, dtype=np.bool_)
@@ -255,16 +246,18 @@ def _make_safe(
                 c = fence_min[k] if x < fence_min[k] else x  # NaN stays NaN, as np.clip
                 inside[k] = fence_max[k] if c > fence_max[k] else c
                 outside[i] |= abs(inside[k] - x) > 0.0
-        if outside[i]:
+        brake = blind[i] or (hold_on_separation and close[i] and not outside[i])
+        if brake:
+            a0, a1, a2 = -BRAKE_KD * v[0, i], -BRAKE_KD * v[1, i], -BRAKE_KD * v[2, i]
+        elif outside[i]:
             a0 = FENCE_KP * (inside[0] - p[0, i]) - FENCE_KD * v[0, i]
             a1 = FENCE_KP * (inside[1] - p[1, i]) - FENCE_KD * v[1, i]
             a2 = FENCE_KP * (inside[2] - p[2, i]) - FENCE_KD * v[2, i]
-        elif hold_on_separation and close[i]:
-            a0, a1, a2 = -BRAKE_KD * v[0, i], -BRAKE_KD * v[1, i], -BRAKE_KD * v[2, i]
         x0, x1, x2 = law.limit_thrust(a0, a1, a2, g, f_min, f_max, tilt_max, xy_margin)
         limited[0, i], limited[1, i], limited[2, i] = x0, x1, x2
         changed[i] = (
-            outside[i]
+            brake
+            or outside[i]
             or (close[i] and hold_on_separation)
             or abs(x0 - accel[0, i]) > 1e-9
             or abs(x1 - accel[1, i]) > 1e-9
@@ -316,10 +309,10 @@ class Guard:
         ``xy_margin`` are the vehicles' own MPC_TILTMAX_AIR and MPC_THR_XY_MARG: the tilt
         commanded never exceeds what PX4 would fly."""
         limits = self.limits
-        tilt = (
-            limits.max_tilt_rad if tilt_max_rad is None else min(tilt_max_rad, limits.max_tilt_rad)
-        )
-        safe = make_safe(accel, p, v, active, self.g, limits, xy_margin, tilt)
+        tilt = limits.max_tilt_rad
+        if tilt_max_rad is not None and tilt_max_rad < tilt:  # NaN: the mission's
+            tilt = tilt_max_rad
+        safe = make_safe(accel, p, v, active, self.g, limits, xy_margin, tilt, blind)
         alarms: list[str] = []
         close = bool((safe.too_close & active).any())
         if close != self.close:
@@ -345,59 +338,40 @@ class Guard:
             self.breached |= outside
         n = safe.accel.shape[1]
         law_attitude, law_u1 = (np.full((3, n), np.nan), np.full(n, np.nan)) if law is None else law
-        limited, attitude, thrust = _brake_and_invert(
+        attitude, thrust = _attitude_and_thrust(
             safe.accel,
             safe.changed,
-            np.ascontiguousarray(v, dtype=np.float64),
-            np.ascontiguousarray(blind, dtype=np.bool_),
             _yaws(yaw, n),
             np.ascontiguousarray(law_attitude, dtype=np.float64),
             np.ascontiguousarray(law_u1, dtype=np.float64),
             float(self.mass),
             float(self.g),
-            limits.min_thrust_to_weight * self.g,
-            limits.max_thrust_to_weight * self.g,
-            float(tilt),
-            float(xy_margin),
         )
-        return Guarded(limited, attitude, thrust, active | blind, alarms)
+        return Guarded(safe.accel, attitude, thrust, active | blind, alarms)
 
 
 @jit
-def _brake_and_invert(
+def _attitude_and_thrust(
     accel: np.ndarray,
     changed: np.ndarray,
-    v: np.ndarray,
-    blind: np.ndarray,
     yaw: np.ndarray,
     law_attitude: np.ndarray,
     law_u1: np.ndarray,
     mass: float,
     g: float,
-    f_min: float,
-    f_max: float,
-    tilt_max: float,
-    xy_margin: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # A blind vehicle brakes on its last velocity (limited as every command is); then each
-    # column is inverted to attitude and thrust, and where the safety layer left the law's
-    # command alone (and it sees), the law's own finite attitude and U1 are kept instead.
+) -> tuple[np.ndarray, np.ndarray]:
+    # Each column inverted to attitude and thrust; where the safety layer left the law's
+    # command alone, the law's own finite attitude and U1 are kept instead.
     n = accel.shape[1]
-    limited = accel.copy()
     attitude = np.empty((3, n))
     thrust = np.empty(n)
     for i in range(n):
-        if blind[i]:
-            a0, a1, a2 = -BRAKE_KD * v[0, i], -BRAKE_KD * v[1, i], -BRAKE_KD * v[2, i]
-            x0, x1, x2 = law.limit_thrust(a0, a1, a2, g, f_min, f_max, tilt_max, xy_margin)
-            limited[0, i], limited[1, i], limited[2, i] = x0, x1, x2
-        phi, theta, u1 = _inverted(limited[0, i], limited[1, i], limited[2, i], yaw[i], mass, g)
-        use_law = not changed[i] and not blind[i]
+        phi, theta, u1 = _inverted(accel[0, i], accel[1, i], accel[2, i], yaw[i], mass, g)
         for k, value in enumerate((phi, theta, yaw[i])):
             own = law_attitude[k, i]
-            attitude[k, i] = own if use_law and np.isfinite(own) else value
-        thrust[i] = law_u1[i] if use_law and np.isfinite(law_u1[i]) else u1
-    return limited, attitude, thrust
+            attitude[k, i] = own if not changed[i] and np.isfinite(own) else value
+        thrust[i] = law_u1[i] if not changed[i] and np.isfinite(law_u1[i]) else u1
+    return attitude, thrust
 
 
 def accel_to_attitude(
@@ -411,7 +385,11 @@ def accel_to_attitude(
 
 
 def _yaws(yaw: np.ndarray | float, n: int) -> np.ndarray:
-    return np.ascontiguousarray(np.broadcast_to(yaw, (n,)), dtype=np.float64)
+    """``yaw`` (N,) or one for all as a new writable array: the kernels' one signature (a
+    read-only view, as broadcast_to gives, would compile them again mid-flight)."""
+    out = np.empty(n)
+    out[:] = yaw
+    return out
 
 
 @jit

@@ -379,8 +379,9 @@ class Station:
 
     def _send_batch(self, batch: Batch) -> None:
         """One tick's setpoints, each to its vehicle's route: one packing per link. Which rows
-        go where is worked out again only when the rows' vehicles or a route changed: in a
-        steady flight it is the same every tick (a loop over 254 rows, 0.1 ms)."""
+        go where is worked out again only when the rows' vehicles or a route changed since the
+        last batch: in a steady flight the same every tick (a loop over 254 rows, 0.1 ms),
+        worked out for each of a tick's two batches while some vehicle's setpoint is refused."""
         targets = batch.rows["target_system"]
         key = (targets.tobytes(), self._route_changes)
         if self._send_plan is None or self._send_plan[0] != key:

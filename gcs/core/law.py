@@ -157,19 +157,6 @@ def limit_thrust(
 
 
 @jit
-def limit_thrust_vectors(
-    acc: np.ndarray, g: float, f_min: float, f_max: float, tilt_max: float, xy_margin: float
-) -> np.ndarray:
-    """:func:`limit_thrust` for every column of ``acc`` (3, N)."""
-    out = np.empty_like(acc)
-    for i in range(acc.shape[1]):
-        out[0, i], out[1, i], out[2, i] = limit_thrust(
-            acc[0, i], acc[1, i], acc[2, i], g, f_min, f_max, tilt_max, xy_margin
-        )
-    return out
-
-
-@jit
 def tilt_angles(fx: float, fy: float, fz: float, psi: float) -> tuple[float, float]:
     """Roll and pitch that point the body z axis along (fx, fy, fz) at yaw ``psi`` (Eqs. 20-21).
 

@@ -64,6 +64,7 @@ class Burst:
         socket's first burst, on a vehicle's time."""
         none = np.zeros(0, dtype=np.int64)
         spans(_EMPTY, none, none, _EMPTY)
+        spans(readonly(_EMPTY), none, none, readonly(_EMPTY))  # the tlog's (Tlog.write_spans)
 
     @property
     def data(self) -> np.ndarray:

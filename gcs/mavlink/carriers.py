@@ -26,7 +26,6 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar, cast
 
-from gcs.mavlink import burst
 from gcs.mavlink.codec import Addr
 from gcs.mavlink.datagrams import DatagramSocket
 from gcs.mavlink.urls import LinkError
@@ -101,8 +100,9 @@ class _Carrier:
         )
 
     def send_frames(self, data: bytes, ends: list[int], target: Addr) -> int:
-        """:meth:`send_all` of the packets ``data[ends[k-1]:ends[k]]`` (frames end to end)."""
-        return self.send_all(burst.split(data, ends), target)
+        """:meth:`send_all` of the packets ``data[ends[k-1]:ends[k]]`` (frames end to end; a
+        datagram carrier's: a stream's go through pymavlink, Link.send_batch)."""
+        raise NotImplementedError
 
     def pace(self, paced: bool) -> bool:
         """Read only when told (:meth:`read_now`) if ``paced``; False if this carrier cannot

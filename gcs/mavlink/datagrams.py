@@ -33,8 +33,7 @@ buffer to hold a period's traffic).
 
 Sending a batch (:meth:`DatagramSocket.send_frames`: a tick's setpoints, frames end to end) of
 :data:`gcs.mavlink.sendmmsg.SEND_BURST` datagrams or more to one address takes one ``sendmmsg``
-per 1,024 (Linux, IPv4), where a ``sendto`` each was a third of the station's sending time at
-254 vehicles.
+per 1,024 (Linux, IPv4): at 254 vehicles a third less time than a ``sendto`` each.
 """
 
 from __future__ import annotations

@@ -39,9 +39,9 @@ SLOT = 65536  # bytes per datagram: more than UDP carries, so recvmmsg never tru
 PER_CALL = 64  # datagrams per recvmmsg: SLOT * PER_CALL bytes of buffers, 4 MiB
 MAX_ADDRESSES = 4096  # address tuples cached; a flood from more ports starts the cache afresh
 
-# struct mmsghdr on 64-bit Linux: struct msghdr (name, namelen, iov, iovlen, control,
-# controllen, flags; the last three stay zero) then the datagram's length.
-# struct mmsghdr on 64-bit little-endian Linux (gcs.mavlink.sendmmsg's too).
+# struct mmsghdr on 64-bit little-endian Linux (gcs.mavlink.sendmmsg's too): struct msghdr
+# (name, namelen, iov, iovlen, control, controllen, flags; the last three stay zero) then the
+# datagram's length.
 MMSGHDR = np.dtype(
     {
         "names": ["name", "namelen", "iov", "iovlen", "msg_len"],
@@ -83,7 +83,7 @@ class BurstReader:
 
     def __init__(self, sock: socket.socket) -> None:
         assert available(sock), "recvmmsg needs Linux and an IPv4 socket"
-        self.fd = sock.fileno()
+        self.sock = sock  # its descriptor read at each call: -1 once closed, never reused
         batch = PER_CALL
         self._data = np.zeros(batch * SLOT, dtype=np.uint8)  # calloc: pages resident on use
         self._names = np.zeros((batch, SOCKADDR_IN), dtype=np.uint8)
@@ -101,6 +101,7 @@ class BurstReader:
             self._iov.ctypes.data + np.arange(batch, dtype=np.uint64) * self._iov.strides[0]
         )
         self._headers["iovlen"] = 1
+        self._at = self._headers.ctypes.data
         self._addresses: dict[int, Addr] = {}
 
     def read(self, limit: int) -> Burst | None:
@@ -109,9 +110,7 @@ class BurstReader:
         nothing. ConnectionRefusedError / ConnectionResetError for a pending ICMP error, OSError
         for any other failure, as recvfrom raises them."""
         assert _recvmmsg is not None
-        n = _recvmmsg(
-            self.fd, self._headers.ctypes.data, min(limit, PER_CALL), socket.MSG_DONTWAIT, None
-        )
+        n = _recvmmsg(self.sock.fileno(), self._at, min(limit, PER_CALL), socket.MSG_DONTWAIT, None)
         if n < 0:
             code = ctypes.get_errno()
             if code in (errno.EAGAIN, errno.EWOULDBLOCK):

@@ -33,7 +33,7 @@ import numpy as np
 from gcs.mavlink.burst import Addr
 from gcs.mavlink.recvmmsg import MMSGHDR, SOCKADDR_IN, libc_mmsg
 
-SEND_BURST = 16  # datagrams from which one sendmmsg beats a sendto loop (bench gcs --sends)
+SEND_BURST = 16  # datagrams from which sendmmsg sends (bench gcs --sends: the same cost at 16)
 PER_CALL = 1024  # the kernel's limit on messages per call (UIO_MAXIOV)
 
 _sendmmsg = libc_mmsg("sendmmsg")
@@ -46,14 +46,14 @@ def available(sock: socket.socket) -> bool:
 
 
 def sockaddr_in(addr: Addr) -> np.ndarray | None:
-    """``struct sockaddr_in`` of a dotted IPv4 address and port; None for anything else."""
+    """``struct sockaddr_in`` of a dotted IPv4 address and port; None for anything else (a
+    name, an IPv6 address: sendto resolves those)."""
     try:
-        host = socket.inet_aton(addr[0])
-    except (OSError, TypeError):
+        host = socket.inet_pton(socket.AF_INET, addr[0])
+        port = int(addr[1]).to_bytes(2, "big")
+    except (OSError, TypeError, ValueError, OverflowError):
         return None
-    if not 0 <= addr[1] <= 0xFFFF or addr[0].count(".") != 3:
-        return None  # inet_aton also takes "127.1" and the like: leave those to sendto
-    raw = socket.AF_INET.to_bytes(2, "little") + addr[1].to_bytes(2, "big") + host
+    raw = socket.AF_INET.to_bytes(2, "little") + port + host
     return np.frombuffer(raw.ljust(SOCKADDR_IN, b"\0"), dtype=np.uint8).copy()
 
 
@@ -62,7 +62,7 @@ class BurstWriter:
 
     def __init__(self, sock: socket.socket) -> None:
         assert available(sock), "sendmmsg needs Linux and an IPv4 socket"
-        self.fd = sock.fileno()
+        self.sock = sock  # its descriptor read at each call: -1 once closed, never reused
         self._headers = np.zeros(PER_CALL, dtype=MMSGHDR)
         self._iov = np.zeros((PER_CALL, 2), dtype=np.uint64)  # struct iovec: base, length
         self._headers["iov"] = (
@@ -100,7 +100,7 @@ class BurstWriter:
             count = min(total - went, PER_CALL)
             self._iov[:count, 0] = base + bounds[went : went + count]
             self._iov[:count, 1] = np.diff(bounds[went : went + count + 1])
-            n = _sendmmsg(self.fd, self._at, count, socket.MSG_DONTWAIT)
+            n = _sendmmsg(self.sock.fileno(), self._at, count, socket.MSG_DONTWAIT)
             if n <= 0:  # -1 and errno (0 never comes for a count of one or more)
                 if ctypes.get_errno() in (errno.EAGAIN, errno.EWOULDBLOCK):
                     break  # the kernel's buffer is full: the rest are lost, as on the wire

@@ -305,40 +305,49 @@ def _frames(sizes: list[int], rng: random.Random) -> tuple[bytes, list[int]]:
     return b"".join(parts), list(itertools.accumulate(len(p) for p in parts))
 
 
+with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as _probe:
+    SENDMMSG = sendmmsg.available(_probe)
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
-@pytest.mark.skipif(not sendmmsg.available(socket.socket()), reason="sendmmsg: Linux, IPv4")
-async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order() -> None:
+@pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
+async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """gcs.mavlink.sendmmsg: from SEND_BURST datagrams on, one call sends what the sendto loop
-    sends, to an address and on a connected socket, more than PER_CALL of them too; a small
-    batch and a host name keep the loop."""
+    sends, to an address and on a connected socket, more than PER_CALL of them too (several
+    calls); a small batch and a host name go by the loop."""
+    monkeypatch.setattr(sendmmsg, "PER_CALL", 32)
     rng = random.Random(4)
     got: list[bytes] = []
+    calls: list[int] = []
+    send = sendmmsg.BurstWriter.send
+
+    def counted(writer: sendmmsg.BurstWriter, data: bytes, ends: list[int]) -> tuple[int, int]:
+        calls.append(len(ends))
+        return send(writer, data, ends)
+
+    monkeypatch.setattr(sendmmsg.BurstWriter, "send", counted)
     rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
     tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
     out = await DatagramSocket.open(None, remote=("127.0.0.1", rx.port))
     try:
         sent: list[bytes] = []
-        for sock, addr, sizes in (
-            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(300)]),
-            (out, None, [1] + [rng.randrange(1, 300) for _ in range(40)] + [1500]),
-            (tx, ("127.0.0.1", rx.port), [9] * (sendmmsg.SEND_BURST - 1)),  # the loop's
-            (tx, ("localhost", rx.port), [7] * 40),  # a name: sendto resolves it
+        for sock, addr, sizes, by_sendmmsg in (
+            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(100)], True),
+            (out, None, [1] + [rng.randrange(1, 300) for _ in range(40)] + [1500], True),
+            (tx, ("127.0.0.1", rx.port), [9] * (sendmmsg.SEND_BURST - 1), False),
+            (tx, ("localhost", rx.port), [7] * 40, False),  # a name: sendto resolves it
         ):
             data, ends = _frames(sizes, rng)
+            calls.clear()
             assert sock.send_frames(data, ends, addr) == len(ends)
+            assert calls == ([len(ends)] if by_sendmmsg else [])
             sent += split(data, ends)
             total = len(sent)
             await until(lambda total=total: len(got) == total)
         assert got == sent
-        assert tx.writer is not None and out.writer is not None
-        monkey = sendmmsg.BurstWriter(tx.sock)  # type: ignore[arg-type]
-        monkey.aim(("127.0.0.1", rx.port))
-        many = [3] * (sendmmsg.PER_CALL + 5)  # two calls
-        data, ends = _frames(many, rng)
-        assert monkey.send(data, ends) == (len(many), 0)
-        await until(lambda: len(got) == len(sent) + len(many))
-        assert got[len(sent) :] == split(data, ends)
     finally:
         for sock in (rx, tx, out):
             sock.close()
@@ -346,7 +355,7 @@ async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order() -> None:
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(20)
-@pytest.mark.skipif(not sendmmsg.available(socket.socket()), reason="sendmmsg: Linux, IPv4")
+@pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
 async def test_a_batch_to_a_closed_port_is_counted_not_fatal() -> None:
     """An ICMP error told on a sendmmsg is counted and the batch still goes (nobody listens:
     every datagram is counted as sent, as the sendto loop counts them)."""

@@ -236,13 +236,45 @@ from gcs.fleet import Fleet
 from gcs.core.mission import load_mission
 from gcs.sequence import Sequence
 m = load_mission({str(MISSIONS / "cube.toml")!r})
-kernels = (formation.formation_step, setpoints._make_safe, setpoints._brake_and_invert)
+kernels = (formation.formation_step, setpoints._make_safe, setpoints._attitude_and_thrust)
 kernels += (setpoints._accel_to_attitude, setpoints._attitude_refusals)
 kernels += (setpoints._position_refusals, formation.sample_steps)
 assert not any(k.signatures for k in kernels), "compiled before warm_up"
 Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
 kernels += (topology._root_index,)  # also run by the mission's own checks, on loading
 assert all(k.signatures for k in kernels), [k.signatures for k in kernels]
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason="FORMATION_NO_JIT=1: nothing is compiled")
+def test_nothing_compiles_after_warm_up_in_a_whole_flight() -> None:
+    """After warm_up, a whole flight with each kind of setpoint (every phase, the formation's
+    law, safety layer and last check) gives no compiled kernel of gcs a new signature: one
+    would be compiled mid-flight (a type warm_up did not give, a read-only array where it
+    gave a writable one), stalling the event loop on a cold cache."""
+    code = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+import numba
+from test_gcs_sequence import Flight, tetrahedron
+from gcs.sequence import Config
+
+def kernels():
+    for name, module in list(sys.modules.items()):
+        if name == "gcs" or name.startswith("gcs."):
+            for attr, value in vars(module).items():
+                if isinstance(value, numba.core.registry.CPUDispatcher):
+                    yield f"{{name}}.{{attr}}", value
+
+for kind in ("attitude", "acceleration", "velocity"):
+    flight = Flight(tetrahedron(3.0), Config(command=kind))
+    flight.seq.warm_up()
+    before = {{key: len(k.signatures) for key, k in kernels()}}
+    flight.run()
+    grew = [key for key, k in kernels() if len(k.signatures) > before.get(key, 0)]
+    assert not grew, (kind, grew)
 """
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr

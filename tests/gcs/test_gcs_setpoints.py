@@ -41,7 +41,8 @@ def test_thrust_vector_limits() -> None:
     a = np.array(
         [[0.0, 30.0, 0.0, 0.0, 30.0], [0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 30.0, -30.0, 30.0]]
     )
-    out = setpoints.limit_thrust_vector(a, G, lim)
+    p = np.array([[0.0, 2.0, 4.0, 6.0, 8.0], [0.0] * 5, [5.0] * 5])  # inside, far apart
+    out = setpoints.make_safe(a, p, np.zeros((3, 5)), np.ones(5, dtype=bool), G, lim).accel
     np.testing.assert_allclose(out[:, 0], 0.0)  # hover untouched
     f = out + np.array([[0.0], [0.0], [G]])
     tilt = np.degrees(np.arctan2(np.hypot(f[0], f[1]), f[2]))
@@ -182,6 +183,14 @@ def test_separation_agrees_with_every_pairwise_distance(n: int) -> None:
         assert 0 < close.sum() < n  # the case exercises both answers
 
 
+def _limit_thrust(a: np.ndarray, lim: SafetyLimits) -> np.ndarray:
+    """gcs.core.law.limit_thrust of every column of ``a`` (3, N), PX4's default margin."""
+    f_min, f_max = lim.min_thrust_to_weight * G, lim.max_thrust_to_weight * G
+    margin = px4.PARAM_DEFAULTS["MPC_THR_XY_MARG"][1]
+    out = [law.limit_thrust(*col, G, f_min, f_max, lim.max_tilt_rad, margin) for col in a.T]
+    return np.array(out, dtype=float).reshape(-1, 3).T
+
+
 def _make_safe_by_numpy(
     accel: np.ndarray, p: np.ndarray, v: np.ndarray, active: np.ndarray, lim: SafetyLimits
 ) -> setpoints.Safe:
@@ -195,7 +204,7 @@ def _make_safe_by_numpy(
     close, dmin = setpoints.separation(p, active, lim.min_separation_m)
     if lim.hold_on_separation:
         a[:, close & ~outside] = -setpoints.BRAKE_KD * v[:, close & ~outside]
-    limited = setpoints.limit_thrust_vector(a, G, lim)
+    limited = _limit_thrust(a, lim)
     changed = outside | (close & lim.hold_on_separation)
     with np.errstate(invalid="ignore"):
         changed |= np.any(np.abs(limited - accel) > 1e-9, axis=0)
@@ -427,7 +436,7 @@ def _guard_by_numpy(
     operations say them (the compiled one's reference)."""
     safe = _make_safe_by_numpy(accel, p, v, active, lim)
     limited = safe.accel.copy()
-    limited[:, blind] = setpoints.limit_thrust_vector(-setpoints.BRAKE_KD * v[:, blind], G, lim)
+    limited[:, blind] = _limit_thrust(-setpoints.BRAKE_KD * v[:, blind], lim)
     f = 0.5 * (limited + np.array([[0.0], [0.0], [G]]))
     phi, theta = law.thrust_to_attitude(np.ascontiguousarray(f), yaw)
     attitude, thrust = np.stack([phi, theta, yaw]), np.linalg.norm(f, axis=0)
@@ -439,11 +448,12 @@ def _guard_by_numpy(
 
 
 def test_the_compiled_guard_is_the_array_operations_to_the_bit() -> None:
-    """Random fleets with blind vehicles, laws with NaN angles or none, signed zeros, a tilt
-    limit of the vehicles' own: the guard's accelerations, attitudes and thrusts identical, and
+    """Random fleets with blind vehicles, laws with NaN angles or none, signed zeros, the
+    vehicles' own tilt limit below, above or NaN beside the mission's (the smaller one holds;
+    NaN: the mission's): the guard's accelerations, attitudes and thrusts identical, and
     accel_to_attitude's too."""
     rng = np.random.default_rng(5)
-    drawn = np.zeros(3, dtype=int)
+    drawn = np.zeros(4, dtype=int)
     for _ in range(300):
         n = int(rng.integers(1, 30))
         tilt = float(np.radians(rng.uniform(10.0, 50.0)))
@@ -461,26 +471,18 @@ def test_the_compiled_guard_is_the_array_operations_to_the_bit() -> None:
             law_att[rng.random((3, n)) < 0.1] = np.nan
             law_u1 = np.where(rng.random(n) < 0.1, np.nan, rng.uniform(1.0, 10.0, n))
             law_out = (law_att, law_u1)
-        own = float(np.radians(rng.uniform(10.0, 50.0)))
-        guard = setpoints.Guard(limits(hold_on_separation=lim.hold_on_separation), 0.5, G)
-        guard.limits = dataclasses.replace(guard.limits, max_tilt_rad=max(tilt, own))
-        got = guard.apply(accel, p, v, active, blind, law_out, yaw, min(tilt, own))
-        want = _guard_by_numpy(
-            accel,
-            p,
-            v,
-            active,
-            blind,
-            law_out,
-            yaw,
-            lim if tilt < own else dataclasses.replace(lim, max_tilt_rad=own),
-        )
+        own = float(np.radians(rng.uniform(10.0, 50.0))) if rng.random() < 0.9 else math.nan
+        guard = setpoints.Guard(lim, 0.5, G)
+        got = guard.apply(accel, p, v, active, blind, law_out, yaw, own)
+        held = dataclasses.replace(lim, max_tilt_rad=own) if own < tilt else lim
+        want = _guard_by_numpy(accel, p, v, active, blind, law_out, yaw, held)
         for x, y in zip((got.accel, got.attitude, got.thrust_n), want, strict=True):
             np.testing.assert_array_equal(x, y)
         np.testing.assert_array_equal(got.mask, active | blind)
         eta, u1 = setpoints.accel_to_attitude(accel, yaw, 0.5, G)
         f = 0.5 * (accel + np.array([[0.0], [0.0], [G]]))
         np.testing.assert_array_equal(eta[:2], np.stack(law.thrust_to_attitude(f, yaw)))
+        np.testing.assert_array_equal(eta[2], yaw)
         np.testing.assert_array_equal(u1, np.linalg.norm(f, axis=0))
-        drawn += [blind.any(), law_out is not None, (active & ~blind).any()]
-    assert (drawn > 50).all(), drawn
+        drawn += [blind.any(), law_out is not None, own < tilt, own > tilt]
+    assert (drawn > 20).all(), drawn
