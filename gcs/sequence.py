@@ -250,7 +250,6 @@ class Sequence:
         cmd = self.formation.commands(0.0, p, zero, zero, active, np.zeros(n), 0.0)
         self.guard.apply(cmd.accel, p, zero, active, ~active, None, np.zeros(n))
         self.guard.close, self.guard.outside, self.guard.breached = False, set(), set()
-        setpoints.accel_to_attitude(cmd.accel, np.zeros(n), self.guard.mass, self.g)
         for kind in ("attitude", "acceleration"):  # the last check, of both messages
             setpoints.refusals(setpoints.hold(kind, list(range(1, n + 1)), 0, 0.5))
         self.formation.reset()

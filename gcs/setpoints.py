@@ -381,7 +381,11 @@ def accel_to_attitude(
     the thrust vector f = m (a + g e_z) inverted by :func:`gcs.core.law.tilt_angles` (Eqs.
     20-21 for a unit thrust direction), the one inversion of the project (:func:`_inverted`)."""
     a = np.ascontiguousarray(accel, dtype=np.float64)
-    return _accel_to_attitude(a, _yaws(yaw, a.shape[1]), float(mass), float(g))
+    n = a.shape[1]
+    none = np.full((3, n), np.nan)  # no law's own attitude: every column inverted
+    return _attitude_and_thrust(
+        a, np.ones(n, dtype=np.bool_), _yaws(yaw, n), none, none[0], float(mass), float(g)
+    )
 
 
 def _yaws(yaw: np.ndarray | float, n: int) -> np.ndarray:
@@ -390,19 +394,6 @@ def _yaws(yaw: np.ndarray | float, n: int) -> np.ndarray:
     out = np.empty(n)
     out[:] = yaw
     return out
-
-
-@jit
-def _accel_to_attitude(
-    accel: np.ndarray, yaw: np.ndarray, mass: float, g: float
-) -> tuple[np.ndarray, np.ndarray]:
-    n = accel.shape[1]
-    attitude = np.empty((3, n))
-    thrust = np.empty(n)
-    for i in range(n):
-        phi, theta, u1 = _inverted(accel[0, i], accel[1, i], accel[2, i], yaw[i], mass, g)
-        attitude[0, i], attitude[1, i], attitude[2, i], thrust[i] = phi, theta, yaw[i], u1
-    return attitude, thrust
 
 
 @jit

@@ -3,8 +3,8 @@ station's setpoints (gcs.mavlink.datagrams sends a batch of :data:`SEND_BURST` o
 
 At 254 vehicles the station sends a setpoint to each every 20 ms, all through one socket to
 one MAVLink router or emulator port; a ``sendto`` per datagram is a system call, an address
-parsed and a Python loop turn each: 254 of them took 1.4 ms, one ``sendmmsg`` 1.0 ms, and
-64 0.31 and 0.23 ms (``python bench/gcs.py --sends --sizes 8 16 64 254``; what is left is
+parsed and a Python loop turn each: 254 of them took 1.16 ms, one ``sendmmsg`` 0.77 ms, and
+64 0.30 and 0.22 ms (``python bench/gcs.py --sends --sizes 8 16 64 254``; what is left is
 mostly the kernel's own work, which on 127.0.0.1 includes delivering to the receiver). At 16
 datagrams the two cost the same, so smaller batches keep the loop.
 

@@ -237,7 +237,7 @@ from gcs.core.mission import load_mission
 from gcs.sequence import Sequence
 m = load_mission({str(MISSIONS / "cube.toml")!r})
 kernels = (formation.formation_step, setpoints._make_safe, setpoints._attitude_and_thrust)
-kernels += (setpoints._accel_to_attitude, setpoints._attitude_refusals)
+kernels += (setpoints._attitude_refusals,)
 kernels += (setpoints._position_refusals, formation.sample_steps)
 assert not any(k.signatures for k in kernels), "compiled before warm_up"
 Sequence.for_mission(m, Fleet(m.n, m.sysids(), m.initial_positions)).warm_up()
