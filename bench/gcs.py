@@ -571,6 +571,51 @@ async def latency(n: int, seconds: float, streams: str) -> dict[str, float]:
     }
 
 
+async def io_floor(n: int, seconds: float, streams: str) -> dict[str, float]:
+    """The least a Python ground station spends at 50 Hz: the station's own socket
+    (gcs.mavlink.datagrams, paced: one read a tick, recvmmsg from a burst on) reads every
+    datagram of the same emitter and drops it unread, and each tick sends ``n`` setpoints
+    framed once before the run (sendmmsg from 16 on), with no MAVLink parsing, law, log or
+    clock work: its CPU (``cpu_pct``, % of one core), measured as :func:`latency` measures the
+    station's, after a warm-up second."""
+    proc = start_emitter(n, port := free_port(), seconds + 30.0, streams)
+    loop = asyncio.get_running_loop()
+    assert proc.stdout is not None
+    await loop.run_in_executor(None, proc.stdout.readline)  # "ready": its imports are done
+    peers: list[Addr] = []  # where the emitter sends from, off its first datagram
+
+    def on_batch(burst: Burst) -> None:
+        if not peers:
+            peers.append(burst.addrs[0])
+
+    sock = await datagrams.DatagramSocket.open(local=("127.0.0.1", port), on_batch=on_batch)
+    sock.pace(True)
+    batch = setpoints.hold("acceleration", list(range(1, n + 1)), 0, 0.5)
+    data, ends = packer.frames(batch, [0] * n, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+    try:
+        deadline = time.monotonic() + 30.0
+        while not peers and time.monotonic() < deadline:
+            await asyncio.sleep(0.05)
+            sock.read_now()
+        if not peers:
+            raise RuntimeError(f"N={n}: the floor's emitter sent nothing in 30 s")
+        peer = peers[0]
+        period, t0, k = 1.0 / RATE_HZ, loop.time(), 0
+        cpu0 = wall0 = math.nan
+        while k < (WARM_UP_S + seconds) * RATE_HZ:
+            if k == WARM_UP_S * RATE_HZ:
+                cpu0, wall0 = time.process_time(), time.monotonic()
+            k += 1
+            await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
+            sock.read_now()
+            sock.send_frames(data, ends, peer)
+        cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
+    finally:
+        sock.close()
+        stop_emitter(proc)
+    return {"cpu_pct": 100.0 * cpu}
+
+
 def mavsdk_loop(n: int, seconds: float, streams: str) -> dict[str, float]:
     """The same 50 Hz loop the way a MAVSDK user writes it: one System per vehicle, telemetry
     callbacks, Offboard.set_acceleration_ned per vehicle (MAVSDK 4, in-process C++ library)."""
@@ -658,6 +703,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
     """One row: every figure for ``n`` vehicles sending stream set ``streams``."""
     cost = tick_cost(n, streams)
     lat = asyncio.run(latency(n, seconds, streams))
+    floor = asyncio.run(io_floor(n, seconds, streams))
     mav = mavsdk_in_subprocess(n, seconds, streams) if with_mavsdk else None
     row: dict[str, Any] = {
         "n": n,
@@ -674,12 +720,14 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         "tick_jitter_p99_ms": lat["tick_jitter_p99_ms"],
         "emitter_rate_ratio": lat["emitter_rate_ratio"],
         "emitter_cpu_pct": lat["emitter_cpu_pct"],
+        "floor_cpu_pct": floor["cpu_pct"],
         "mavsdk_cpu_pct": None,
         "mavsdk_loop_cpu_pct": None,
         "mavsdk_lat_p50_ms": None,
         "mavsdk_lat_p99_ms": None,
         "mavsdk_emitter_rate_ratio": None,
         "ratio": None,
+        "floor_ratio": None,
         "cores": os.cpu_count(),
         "load_1min": os.getloadavg()[0],
         "seconds": seconds,
@@ -692,6 +740,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         row["mavsdk_lat_p99_ms"] = mav["lat_p99_ms"]
         row["mavsdk_emitter_rate_ratio"] = mav["emitter_rate_ratio"]
         row["ratio"] = mav["cpu_pct"] / max(lat["cpu_pct"], 1e-9)
+        row["floor_ratio"] = mav["cpu_pct"] / max(floor["cpu_pct"], 1e-9)
     # NaN is not JSON: a figure that could not be measured is null
     return {k: None if isinstance(x, float) and math.isnan(x) else x for k, x in row.items()}
 
@@ -717,6 +766,8 @@ COLUMNS = (
     ("its loop %", "mavsdk_loop_cpu_pct", ".1f", ""),
     ("MAVSDK lat p50 ms", "mavsdk_lat_p50_ms", ".2f", ""),
     ("MAVSDK/ours CPU", "ratio", ".2f", "x"),
+    ("I/O floor CPU %", "floor_cpu_pct", ".1f", ""),
+    ("MAVSDK/floor", "floor_ratio", ".2f", "x"),
 )
 
 
