@@ -157,7 +157,7 @@ class Fleet:
     def param_table(self) -> dict[str, np.ndarray]:
         """Every px4.READ_PARAMS value per slot (N,), as each vehicle reported it (PX4's default
         until then, and for an empty slot); built again only after a vehicle read one."""
-        read = sum(v.params_read for v in self.vehicles)
+        read = int(self.states.params_read.sum())
         if self._params is None or self._params[0] != read:
             table = {
                 name: np.array(

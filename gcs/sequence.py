@@ -673,7 +673,8 @@ class Sequence:
         return self.fleet.slot_sysids > 0
 
     def _commanded(self) -> np.ndarray:
-        return np.array([v is not None and v.commanded for v in self.fleet.slots])
+        """Slots under the GCS's setpoints (an empty slot's row is never set)."""
+        return self.fleet.states.commanded.copy()
 
     def _commandable(self, state: FleetState) -> np.ndarray:
         """Commanded vehicles with a fresh state: the ones in the graph this tick."""

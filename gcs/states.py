@@ -36,6 +36,10 @@ class StateTable:
     heard_at: np.ndarray  # (n,) GCS time anything last came from it (s), NaN before
     lost: np.ndarray  # (n,) bool: silent for its lost_after_s (Vehicle.poll)
     busy: np.ndarray  # (n,) bool: Vehicle.busy, set as it may become so, kept by its poll
+    # What the station reads of every vehicle each tick (gcs.sequence, gcs.station, gcs.fleet):
+    commanded: np.ndarray  # (n,) bool: Vehicle.commanded, under the GCS's setpoints
+    news: np.ndarray  # (n,) bool: Vehicle.has_news, something queued or noted since its drain
+    params_read: np.ndarray  # (n,) int64: Vehicle.params_read, Fleet.param_table's cache key
 
     @classmethod
     def empty(cls, n: int) -> StateTable:
@@ -51,6 +55,9 @@ class StateTable:
             np.full(n, np.nan),
             np.zeros(n, dtype=bool),
             np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=np.int64),
         )
 
     def known(self) -> np.ndarray:

@@ -405,9 +405,8 @@ class Station:
         """Send every queued message; log every notice, print the digest's lines."""
         for batch in self.sequence.drain():
             self._send_batch(batch)
-        for vehicle in self.fleet.vehicles:
-            if vehicle.has_news():
-                self._flush_vehicle(vehicle)
+        for slot in np.flatnonzero(self.fleet.states.news).tolist():
+            self._flush_vehicle(self.fleet.vehicle(slot))
         now = self.clock.now()
         self._show(self.digest.due(now))
         if self.sequence.messages:

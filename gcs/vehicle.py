@@ -151,15 +151,13 @@ class Vehicle:
     origin: tuple[float, float, float] | None = None
     origin_source: str | None = None
     params: dict[str, float] = field(default_factory=dict)  # px4.READ_PARAMS as read
-    params_read: int = 0  # PARAM_VALUEs taken into params: Fleet.param_table's cache key
     acks: dict[int, px4.AckResult] = field(default_factory=dict)
     statustexts: deque[tuple[float, int, str]] = field(
         default_factory=lambda: deque(maxlen=inputs.STATUSTEXTS_KEPT)
     )
     rejected: Counter[str] = field(default_factory=Counter)  # values refused, by kind
 
-    # What the GCS decided about it.
-    commanded: bool = False
+    # What the GCS decided about it (commanded: a property, in the state table).
     released: bool = False
     lost_events: int = 0
     stale_events: int = 0
@@ -222,6 +220,20 @@ class Vehicle:
     def stale(self, value: bool) -> None:
         self.states.stale[self.row] = value
 
+    @property
+    def commanded(self) -> bool:
+        """Under the GCS's setpoints (the sequence decides; a takeover or a lost link ends it)."""
+        return bool(self.states.commanded[self.row])
+
+    @commanded.setter
+    def commanded(self, value: bool) -> None:
+        self.states.commanded[self.row] = value
+
+    @property
+    def params_read(self) -> int:
+        """PARAM_VALUEs taken into :attr:`params` (gcs.fleet.Fleet.param_table's cache key)."""
+        return int(self.states.params_read[self.row])
+
     # ------------------------------------------------------------------ derived state
     @property
     def armed(self) -> bool:
@@ -263,17 +275,24 @@ class Vehicle:
         return any(p.command == command for p in self._pending)
 
     def has_news(self) -> bool:
-        """Whether :meth:`drain` would give anything."""
+        """Whether :meth:`drain` would give anything (the state table's ``news`` row says it
+        for the fleet)."""
         return bool(self._outbox or self._notices)
 
     def drain(self) -> tuple[list[Message], list[Notice]]:
         """Messages to send to this vehicle and notices produced since the last drain."""
         out, notes = self._outbox, self._notices
         self._outbox, self._notices = [], []
+        self.states.news[self.row] = False
         return out, notes
 
     def _note(self, level: Level, text: str) -> None:
         self._notices.append(Notice(self.sysid, level, text))
+        self.states.news[self.row] = True
+
+    def _queue(self, msg: Message) -> None:
+        self._outbox.append(msg)
+        self.states.news[self.row] = True
 
     # ------------------------------------------------------------------ input
     def _reject(self, kind: str, detail: str) -> None:
@@ -509,7 +528,7 @@ class Vehicle:
                 f"{name} = {value!r} is outside PX4's range {low:g}-{high:g}; "
                 f"using the default {default:g}",
             )
-        self.params_read += 1
+        self.states.params_read[self.row] += 1
 
     @property
     def hover_thrust(self) -> float | None:
@@ -642,7 +661,7 @@ class Vehicle:
                     return
                 pending.sent_at = now
                 in_flight += 1
-                self._outbox.append(pending.msg)
+                self._queue(pending.msg)
 
     def set_mode(self, custom_mode: int, now: float) -> None:
         """DO_SET_MODE(1, main, sub): PX4 accepts OFFBOARD before any setpoint (FACTS.md)."""
@@ -676,7 +695,7 @@ class Vehicle:
 
     def send(self, msg: Message) -> None:
         """Queue a message that needs no ACK (setpoints)."""
-        self._outbox.append(msg)
+        self._queue(msg)
 
     @property
     def _params_unread(self) -> bool:
@@ -710,7 +729,7 @@ class Vehicle:
             pending.sent_at = now
             # MAVLink's command protocol: a retry repeats the command with confirmation + 1.
             pending.msg.confirmation = pending.attempts - 1
-            self._outbox.append(pending.msg)
+            self._queue(pending.msg)
         if self._pending:
             self._send_window(now)
         if self._params_unread and (
@@ -719,7 +738,7 @@ class Vehicle:
             self._param_asked_at = now
             unread = [name for name in px4.READ_PARAMS if name not in self.params]
             for name in unread:
-                self._outbox.append(
+                self._queue(
                     mavlink.MAVLink_param_request_read_message(
                         self.sysid, px4.MAV_COMP_ID_AUTOPILOT1, name.encode(), -1
                     )

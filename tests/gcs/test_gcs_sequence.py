@@ -307,7 +307,7 @@ def test_a_setpoint_that_fails_the_last_check_is_never_sent() -> None:
         vehicle = f.fleet.slots[1]
         if ft is not None and ft > 2.0 and vehicle is not None:
             vehicle.params["MPC_THR_HOVER"] = math.nan
-            vehicle.params_read += 1  # the fleet's parameter table is built again
+            vehicle.states.params_read[vehicle.row] += 1  # the fleet's table is built again
 
     flight.run(poison)
     for msg in flight.outgoing:

@@ -242,6 +242,37 @@ def test_the_fleet_polls_the_vehicles_with_work_and_only_those() -> None:
     assert polled == []
 
 
+def test_the_state_table_says_what_each_vehicle_says() -> None:
+    """The rows the station reads each tick for the whole fleet (gcs.states): ``commanded`` is
+    each vehicle's, ``news`` is its has_news (a queued message or a notice sets it, a drain
+    clears it), ``params_read`` counts its PARAM_VALUEs and the fleet's parameter table is
+    built again at each."""
+    fleet = Fleet(3, [1, 2, 3], np.zeros((3, 3)))
+    table = fleet.states
+    one, two, three = fleet.slots
+    assert one is not None and two is not None and three is not None
+    two.commanded = True
+    assert table.commanded.tolist() == [False, True, False] and two.commanded
+    two.commanded = False
+    assert not table.commanded.any()
+    assert not table.news.any()
+    one.send(lpn())  # a message queued
+    three.handle(heartbeat(px4.Px4Mode.AUTO_LOITER, 0x1D, 3), 0.0)  # requests on connection
+    assert table.news.tolist() == [True, False, True]
+    assert [v.has_news() for v in fleet.slots] == table.news.tolist()
+    one.drain()
+    three.drain()
+    assert not table.news.any()
+    two._note("warning", "a notice alone")
+    assert table.news.tolist() == [False, True, False]
+    two.drain()
+    assert not table.news.any()
+    hover = fleet.param_table()["MPC_THR_HOVER"].copy()
+    three.handle(param("MPC_THR_HOVER", 0.3), 0.0)
+    assert table.params_read.tolist() == [0, 0, 1] and three.params_read == 1
+    assert fleet.param_table()["MPC_THR_HOVER"].tolist() == [*hover[:2].tolist(), np.float32(0.3)]
+
+
 def test_acks_resolve_commands_and_foreign_acks_are_ignored() -> None:
     v = Vehicle(1, 0)
     v.arm(0.0)
