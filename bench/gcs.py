@@ -3,7 +3,8 @@
 ``python -m bench gcs [--sizes 8 64 254] [--streams px4 minimal] [--seconds 5] [--json FILE]
 [--no-mavsdk] [--state-rate 50] [--recvfrom]`` (or ``python bench/gcs.py ...``);
 ``--kernels``: only a formation tick's compiled kernels, each timed alone; ``--sends``: only a
-tick's setpoints sent to one address, a sendto each beside one sendmmsg (gcs.mavlink.sendmmsg);
+tick's setpoints sent to one address, a sendto each beside sendmmsg and segments (UDP GSO,
+gcs.mavlink.sendmmsg);
 ``--parts``: only the station's latency run, the thread CPU of each part of its loop a tick.
 ``--state-rate HZ``: the vehicles send LOCAL_POSITION_NED and ATTITUDE at that rate, and the
 station asks for it, as ``gcs fly --state-rate`` does (default 50; 100 halves how long a state
@@ -832,32 +833,39 @@ def print_kernels(sizes: list[int]) -> None:
 async def send_costs(n: int) -> dict[str, float]:
     """Median microseconds to send one tick's setpoints to ``n`` vehicles behind one address
     (a MAVLink router, the emulator's shared port) through the station's socket
-    (gcs.mavlink.datagrams.DatagramSocket.send_frames): a sendto each, and sendmmsg
-    (gcs.mavlink.sendmmsg), taking turns; the receiver is emptied between sends, untimed."""
+    (gcs.mavlink.datagrams.DatagramSocket.send_frames): a sendto each, one sendmmsg, and
+    segments (UDP GSO) (gcs.mavlink.sendmmsg), taking turns; the receiver is emptied between
+    sends, untimed."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.setblocking(False)
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, datagrams.RECEIVE_BUFFER)
     tx = await datagrams.DatagramSocket.open(None, local=("127.0.0.1", 0))
     tx.pace(True)  # nothing comes back: no reader
+    assert tx.sock is not None
+    writer = tx.writer = sendmmsg.BurstWriter(tx.sock)
     batch = setpoints.hold("acceleration", list(range(1, n + 1)), 0, 0.5)
     data, ends = packer.frames(batch, [0] * n, GCS_SYSTEM_ID, GCS_COMPONENT_ID)
     target = rx.getsockname()
-    runs: dict[str, list[float]] = {"sendto": [], "sendmmsg": []}
-    burst = sendmmsg.SEND_BURST
+    # name: (sendmmsg's threshold, segments on)
+    ways = {"sendto": (sys.maxsize, False), "sendmmsg": (1, False), "segments": (1, True)}
+    runs: dict[str, list[float]] = {name: [] for name in ways}
+    saved = sendmmsg.SEND_BURST, sendmmsg.SEGMENT_BURST
     try:
         for _ in range(300):
-            for name, runs_of in runs.items():
-                sendmmsg.SEND_BURST = burst if name == "sendmmsg" else sys.maxsize
+            for name, (burst, segmenting) in ways.items():
+                sendmmsg.SEND_BURST = sendmmsg.SEGMENT_BURST = burst
+                writer.segmenting = segmenting
                 with contextlib.suppress(BlockingIOError):
                     while rx.recv(datagrams.MAX_DATAGRAM):
                         pass
                 t0 = time.perf_counter()
                 sent = tx.send_frames(data, ends, target)
-                runs_of.append((time.perf_counter() - t0) * 1e6)
+                runs[name].append((time.perf_counter() - t0) * 1e6)
                 assert sent == n, f"{name}: {sent} of {n} sent"
+                assert writer.segmenting == segmenting, f"{name}: segments refused"
     finally:
-        sendmmsg.SEND_BURST = burst
+        sendmmsg.SEND_BURST, sendmmsg.SEGMENT_BURST = saved
         tx.close()
         rx.close()
     return {name: float(np.median(times)) for name, times in runs.items()}
@@ -955,7 +963,7 @@ def main() -> None:
     parser.add_argument(
         "--sends",
         action="store_true",
-        help="only a tick's setpoints sent to one address, sendto each beside sendmmsg (us)",
+        help="only a tick's setpoints sent to one address: sendto each, sendmmsg, segments (us)",
     )
     parser.add_argument(
         "--parts",

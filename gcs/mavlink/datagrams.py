@@ -31,9 +31,11 @@ against 35 us in a tight loop), and a fleet that sends at its own times wakes th
 per datagram or two. Pacing is the station's decision (gcs.station: it needs the kernel's
 buffer to hold a period's traffic).
 
-Sending a batch (:meth:`DatagramSocket.send_frames`: a tick's setpoints, frames end to end) of
-:data:`gcs.mavlink.sendmmsg.SEND_BURST` datagrams or more to one address takes one ``sendmmsg``
-per 1,024 (Linux, IPv4): at 254 vehicles a third less time than a ``sendto`` each.
+Sending a batch (:meth:`DatagramSocket.send_frames`: a tick's setpoints, frames end to end) to
+one address takes one ``sendmsg`` per run of up to 64 equal-sized datagrams, which the kernel
+cuts into those datagrams (UDP segmentation offload), or one ``sendmmsg`` per 1,024 where that
+is refused (gcs.mavlink.sendmmsg; Linux, IPv4): at 254 vehicles 0.15 ms and 0.77 ms, where a
+``sendto`` each took 1.16 ms.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ from __future__ import annotations
 import asyncio
 import socket
 from collections.abc import Callable
+from itertools import accumulate
 
 from gcs.mavlink import recvmmsg, sendmmsg
 from gcs.mavlink.burst import Addr, Burst, split
@@ -252,11 +255,48 @@ class DatagramSocket:
     def send(self, data: bytes, addr: Addr | None = None) -> bool:
         """Send one datagram to ``addr`` (a connected socket: to its remote); False if closed
         or the kernel's buffer is full (UDP: the datagram is lost, as on the wire)."""
-        return self.send_all([data], addr) == 1
+        return self._send_each([data], addr) == 1
 
     def send_all(self, datagrams: list[bytes], addr: Addr | None = None) -> int:
         """:meth:`send` of each datagram in turn until the kernel's buffer is full; returns how
-        many went (the first ones)."""
+        many went (the first ones). A batch of :attr:`sendmmsg.BurstWriter.burst` or more goes
+        as :meth:`send_frames` sends it (the emulator's streams of many vehicles to one port)."""
+        writer = self._writer(addr, len(datagrams))
+        if writer is None:
+            return self._send_each(datagrams, addr)
+        return self._send_by(writer, b"".join(datagrams), list(accumulate(map(len, datagrams))))
+
+    def send_frames(self, data: bytes, ends: list[int], addr: Addr | None = None) -> int:
+        """:meth:`send_all` of the datagrams ``data[ends[k-1]:ends[k]]`` (frames end to end, as
+        gcs.mavlink.packer.frames makes them): a batch of :attr:`sendmmsg.BurstWriter.burst`
+        datagrams or more by segments or sendmmsg (gcs.mavlink.sendmmsg: the same datagrams and
+        count; errors counted once a call at most)."""
+        writer = self._writer(addr, len(ends))
+        if writer is None:
+            return self._send_each(split(data, ends), addr)
+        return self._send_by(writer, data, ends)
+
+    def _writer(self, addr: Addr | None, count: int) -> sendmmsg.BurstWriter | None:
+        """The writer aimed at ``addr`` (a connected socket: its peer) for a batch of ``count``,
+        if one sends it better than a sendto each (Linux, IPv4, a dotted address)."""
+        sock = self.sock
+        if count < sendmmsg.SEGMENT_BURST or sock is None or not sendmmsg.available(sock):
+            return None
+        if addr is None and not self.connected:
+            return None
+        if self.writer is None:
+            self.writer = sendmmsg.BurstWriter(sock)
+        if count < self.writer.burst or not self.writer.aim(None if self.connected else addr):
+            return None
+        return self.writer
+
+    def _send_by(self, writer: sendmmsg.BurstWriter, data: bytes, ends: list[int]) -> int:
+        sent, errors = writer.send(data, ends)
+        self.errors += errors
+        return sent
+
+    def _send_each(self, datagrams: list[bytes], addr: Addr | None) -> int:
+        """A sendto (on a connected socket a send) each, until the kernel's buffer is full."""
         sock = self.sock
         if sock is None or (addr is None and not self.connected):
             return 0
@@ -274,23 +314,6 @@ class DatagramSocket:
                 self.errors += 1  # mostly the ICMP error of an earlier datagram, told on this one
             sent += 1
         return sent
-
-    def send_frames(self, data: bytes, ends: list[int], addr: Addr | None = None) -> int:
-        """:meth:`send_all` of the datagrams ``data[ends[k-1]:ends[k]]`` (frames end to end, as
-        gcs.mavlink.packer.frames makes them): with sendmmsg from :data:`sendmmsg.SEND_BURST`
-        datagrams on (gcs.mavlink.sendmmsg: the same datagrams and count; errors counted once a
-        call at most)."""
-        sock = self.sock
-        if sock is None or (addr is None and not self.connected):
-            return 0
-        if len(ends) >= sendmmsg.SEND_BURST and sendmmsg.available(sock):
-            if self.writer is None:
-                self.writer = sendmmsg.BurstWriter(sock)
-            if self.writer.aim(None if self.connected else addr):
-                sent, errors = self.writer.send(data, ends)
-                self.errors += errors
-                return sent
-        return self.send_all(split(data, ends), addr)
 
     def close(self) -> None:
         sock, self.sock = self.sock, None

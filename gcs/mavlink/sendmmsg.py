@@ -1,22 +1,34 @@
-"""Many datagrams to one address per system call: Linux's sendmmsg(2) through ctypes, for the
-station's setpoints (gcs.mavlink.datagrams sends a batch of :data:`SEND_BURST` or more with it).
+"""Many datagrams to one address per system call, for the station's setpoints
+(gcs.mavlink.datagrams sends a batch with a :class:`BurstWriter` from :attr:`BurstWriter.burst`
+datagrams on): Linux's UDP segmentation offload (GSO), else sendmmsg(2) through ctypes.
 
 At 254 vehicles the station sends a setpoint to each every 20 ms, all through one socket to
-one MAVLink router or emulator port; a ``sendto`` per datagram is a system call, an address
-parsed and a Python loop turn each: 254 of them took 1.16 ms, one ``sendmmsg`` 0.77 ms, and
-64 0.30 and 0.22 ms (``python bench/gcs.py --sends --sizes 8 16 64 254``; what is left is
-mostly the kernel's own work, which on 127.0.0.1 includes delivering to the receiver). At 16
-datagrams the two cost the same, so smaller batches keep the loop.
+one MAVLink router or emulator port. A ``sendto`` per datagram is a system call, an address
+parsed and a Python loop turn each, and the kernel's whole path (routing, the device, on
+127.0.0.1 the delivery to the receiver) once a datagram: 254 of them took 1.16 ms.
 
-:class:`BurstWriter` takes the frames end to end as :func:`gcs.mavlink.packer.frames` makes
-them and points one ``struct iovec`` a datagram into that buffer (no copy); the headers are
-allocated once. The same datagrams go, in order, as by ``sendto`` of each: a full kernel buffer
-(EAGAIN) ends the batch there, as on the wire; an error reported on the first datagram of a
-call (mostly the ICMP "port unreachable" of an earlier one: nobody listening) is counted
-against it and the rest still go. Linux reports an error that comes after the first datagram
-of a call only as a shorter count, and the next call goes on from there, so fewer errors are
-counted than a ``sendto`` loop counts (one a call where the loop, to a closed port, counts
-every other datagram): the count says someone is not listening, not how often.
+* **Segments** (Linux 4.18 on): runs of equal-sized datagrams, up to :data:`MAX_SEGMENTS`, go
+  as one ``sendmsg`` of their bytes end to end with a ``UDP_SEGMENT`` control message giving
+  the size; the kernel cuts them into the same datagrams, once, at the device or (on
+  127.0.0.1) at the receiving socket, which reads each as its own datagram. A tick's setpoints
+  are one message type, all the same length but for MAVLink 2's trimmed trailing zeros, so a
+  batch is one run or a few: 254 setpoints in 0.15 ms, 64 in 0.04 ms, 8 in 0.02 ms
+  (``python bench/gcs.py --sends --sizes 8 16 64 254``). A send it is refused (a kernel
+  without it, a route whose device cannot checksum the segments: EINVAL, EIO), or that
+  fails any other way but a full buffer or an ICMP error, turns segments off for the socket
+  for good, and sendmmsg sends the rest.
+* **sendmmsg**: one ``struct iovec`` a datagram pointing into the frames' buffer (no copy),
+  the headers allocated once, up to :data:`PER_CALL` a call: 254 setpoints in 0.77 ms, 64 in
+  0.22 ms; at 16 datagrams it costs what the loop does, so it sends from :data:`SEND_BURST`.
+
+The same datagrams go, in order, as by ``sendto`` of each: a full kernel buffer (EAGAIN) ends
+the batch there, as on the wire. An ICMP error (the "port unreachable" of an earlier datagram:
+nobody listening) is told on one call: sendmmsg counts it against that call's first datagram
+and goes on from the next; a run of segments is counted one error and sent again, once. Linux
+reports an error that comes after a sendmmsg call's first datagram only as a shorter count,
+so fewer errors are counted than a ``sendto`` loop counts (one a call where the loop, to a
+closed port, counts every other datagram): the count says someone is not listening, not how
+often.
 
 Linux and IPv4 only (:func:`available`, the layout of :data:`gcs.mavlink.recvmmsg.MMSGHDR`);
 elsewhere, and for a host name that is not a dotted address, the loop stays.
@@ -26,7 +38,10 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import itertools
+import operator
 import socket
+import sys
 
 import numpy as np
 
@@ -35,6 +50,9 @@ from gcs.mavlink.recvmmsg import MMSGHDR, SOCKADDR_IN, libc_mmsg
 
 SEND_BURST = 16  # datagrams from which sendmmsg sends (bench gcs --sends: the same cost at 16)
 PER_CALL = 1024  # the kernel's limit on messages per call (UIO_MAXIOV)
+SEGMENT_BURST = 4  # datagrams from which segments send (bench gcs --sends: 2 lose, 4 win)
+UDP_SEGMENT = 103  # linux/udp.h: a send's segment size, a SOL_UDP control message
+MAX_SEGMENTS = 64  # UDP_MAX_SEGMENTS of Linux 4.18 to 6.x (later kernels take 128)
 
 _sendmmsg = libc_mmsg("sendmmsg")
 _UNAIMED = ("", -1)  # no address yet (None is a connected socket's peer)
@@ -72,6 +90,13 @@ class BurstWriter:
         self._at = self._headers.ctypes.data
         self._target: Addr | None = _UNAIMED
         self._name = np.zeros(SOCKADDR_IN, dtype=np.uint8)
+        # Runs of equal-sized datagrams as segments of one send; off for good at a refusal.
+        self.segmenting = True
+
+    @property
+    def burst(self) -> int:
+        """Datagrams from which :meth:`send` beats a ``sendto`` each."""
+        return SEGMENT_BURST if self.segmenting else SEND_BURST
 
     def aim(self, target: Addr | None) -> bool:
         """Send to ``target`` from now on (None: a connected socket's peer); False if it is not
@@ -92,10 +117,52 @@ class BurstWriter:
     def send(self, data: bytes, ends: list[int]) -> tuple[int, int]:
         """The datagrams ``data[ends[k-1]:ends[k]]`` in order to the aimed address: (how many
         went, how many errors were told on one of them), as sendto of each counts them."""
+        went = errors = 0
+        if self.segmenting:
+            went, errors = self._send_segments(data, ends)
+            if self.segmenting:
+                return went, errors
+        went, late = self._send_mmsg(data, ends, went)  # the rest, after a refusal
+        return went, errors + late
+
+    def _send_segments(self, data: bytes, ends: list[int]) -> tuple[int, int]:
+        """Each run of equal-sized datagrams, :data:`MAX_SEGMENTS` at most, by one sendmsg;
+        at a refusal :attr:`segmenting` goes off and the count is of those that went."""
+        bounds = [0, *ends]
+        sizes = list(map(operator.sub, ends, bounds))
+        count = len(sizes)
+        if sizes.count(sizes[0]) == count:
+            runs = [0, count]  # the common case: a tick's setpoints, all one size
+        else:
+            runs = [0, *(k for k in range(1, count) if sizes[k] != sizes[k - 1]), count]
+        view, target = memoryview(data), () if self._target is None else (self._target,)
+        went = errors = 0
+        for start, stop in itertools.pairwise(runs):
+            segment = [(socket.SOL_UDP, UDP_SEGMENT, sizes[start].to_bytes(2, sys.byteorder))]
+            for at in range(start, stop, MAX_SEGMENTS):
+                end = min(at + MAX_SEGMENTS, stop)
+                for attempt in (1, 2):
+                    try:
+                        self.sock.sendmsg([view[bounds[at] : bounds[end]]], segment, 0, *target)
+                    except BlockingIOError:
+                        return went, errors  # the kernel's buffer is full: as on the wire
+                    except ConnectionRefusedError:
+                        errors += 1  # an earlier datagram's ICMP error, told (and cleared) here
+                        if attempt == 1:
+                            continue
+                    except OSError:
+                        self.segmenting = False  # refused: sendmmsg from here on
+                        return went, errors
+                    break
+                went += end - at
+        return went, errors
+
+    def _send_mmsg(self, data: bytes, ends: list[int], went: int) -> tuple[int, int]:
+        """The datagrams from number ``went`` on by sendmmsg: (how many went in all, errors)."""
         assert _sendmmsg is not None
         base = np.frombuffer(data, dtype=np.uint8).ctypes.data
         bounds = np.array([0, *ends], dtype=np.uint64)
-        went, errors, total = 0, 0, len(ends)
+        errors, total = 0, len(ends)
         while went < total:
             count = min(total - went, PER_CALL)
             self._iov[:count, 0] = base + bounds[went : went + count]

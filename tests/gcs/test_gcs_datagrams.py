@@ -309,15 +309,25 @@ with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as _probe:
     SENDMMSG = sendmmsg.available(_probe)
 
 
+def _runs(rng: random.Random) -> list[int]:
+    """Datagram sizes as a tick's setpoints come (runs of one size), with runs longer than a
+    send's segments, runs of one, and a longer last datagram than its run's."""
+    sizes = [65] * (sendmmsg.MAX_SEGMENTS + 36) + [52] * 3 + [rng.randrange(1, 300)]
+    return sizes + [65] * 70 + [rng.randrange(1, 300) for _ in range(20)] + [1500]
+
+
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
 @pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
-async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order(
-    monkeypatch: pytest.MonkeyPatch,
+@pytest.mark.parametrize("segmenting", [True, False], ids=["segments", "sendmmsg"])
+async def test_a_batch_goes_in_few_calls_the_same_datagrams_in_order(
+    monkeypatch: pytest.MonkeyPatch, segmenting: bool
 ) -> None:
-    """gcs.mavlink.sendmmsg: from SEND_BURST datagrams on, one call sends what the sendto loop
-    sends, to an address and on a connected socket, more than PER_CALL of them too (several
-    calls); a small batch and a host name go by the loop."""
+    """gcs.mavlink.sendmmsg: from the writer's burst on, segments (UDP GSO: runs of one size,
+    MAX_SEGMENTS a send) or sendmmsg (PER_CALL a call) send what the sendto loop sends, to an
+    address and on a connected socket, over several calls; a small batch and a host name go
+    by the loop; a list of datagrams (send_all, the emulator's) goes as a batch. The receiver
+    reads every datagram as its own."""
     monkeypatch.setattr(sendmmsg, "PER_CALL", 32)
     rng = random.Random(4)
     got: list[bytes] = []
@@ -332,22 +342,36 @@ async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order(
     rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
     tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
     out = await DatagramSocket.open(None, remote=("127.0.0.1", rx.port))
+    writers = []
+    for sock in (tx, out):
+        assert sock.sock is not None
+        sock.writer = sendmmsg.BurstWriter(sock.sock)
+        sock.writer.segmenting = segmenting
+        writers.append(sock.writer)
+    small = min(sendmmsg.SEND_BURST, sendmmsg.SEGMENT_BURST) - 1
     try:
         sent: list[bytes] = []
-        for sock, addr, sizes, by_sendmmsg in (
-            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(100)], True),
-            (out, None, [1] + [rng.randrange(1, 300) for _ in range(40)] + [1500], True),
-            (tx, ("127.0.0.1", rx.port), [9] * (sendmmsg.SEND_BURST - 1), False),
-            (tx, ("localhost", rx.port), [7] * 40, False),  # a name: sendto resolves it
+        for sock, addr, sizes, by_writer, as_list in (
+            (tx, ("127.0.0.1", rx.port), _runs(rng), True, False),
+            (out, None, [1, *_runs(rng)], True, False),
+            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(100)], True, False),
+            (tx, ("127.0.0.1", rx.port), _runs(rng), True, True),
+            (tx, ("127.0.0.1", rx.port), [9] * small, False, False),
+            (tx, ("127.0.0.1", rx.port), [9] * small, False, True),
+            (tx, ("localhost", rx.port), [7] * 40, False, False),  # a name: sendto resolves it
         ):
             data, ends = _frames(sizes, rng)
             calls.clear()
-            assert sock.send_frames(data, ends, addr) == len(ends)
-            assert calls == ([len(ends)] if by_sendmmsg else [])
+            if as_list:
+                assert sock.send_all(split(data, ends), addr) == len(ends)
+            else:
+                assert sock.send_frames(data, ends, addr) == len(ends)
+            assert calls == ([len(ends)] if by_writer else [])
             sent += split(data, ends)
             total = len(sent)
             await until(lambda total=total: len(got) == total)
         assert got == sent
+        assert [w.segmenting for w in writers] == [segmenting] * 2  # never refused here
     finally:
         for sock in (rx, tx, out):
             sock.close()
@@ -356,18 +380,48 @@ async def test_a_batch_goes_by_sendmmsg_the_same_datagrams_in_order(
 @pytest.mark.asyncio
 @pytest.mark.timeout(20)
 @pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
-async def test_a_batch_to_a_closed_port_is_counted_not_fatal() -> None:
-    """An ICMP error told on a sendmmsg is counted and the batch still goes (nobody listens:
-    every datagram is counted as sent, as the sendto loop counts them)."""
+async def test_segments_refused_by_the_kernel_go_by_sendmmsg(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A send of segments the kernel refuses (here a SOL_UDP control message it does not
+    know: EINVAL, as a kernel without GSO answers) turns segments off for the socket, and the
+    whole batch still goes, in order, by sendmmsg."""
+    monkeypatch.setattr(sendmmsg, "UDP_SEGMENT", 0x7FFF)
+    got: list[bytes] = []
+    rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
+    tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
+    try:
+        data, ends = _frames(_runs(random.Random(2)), random.Random(3))
+        assert tx.send_frames(data, ends, ("127.0.0.1", rx.port)) == len(ends)
+        assert tx.writer is not None and not tx.writer.segmenting
+        assert tx.writer.burst == sendmmsg.SEND_BURST
+        await until(lambda: len(got) == len(ends))
+        assert got == split(data, ends)
+    finally:
+        rx.close()
+        tx.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+@pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
+@pytest.mark.parametrize("segmenting", [True, False], ids=["segments", "sendmmsg"])
+async def test_a_batch_to_a_closed_port_is_counted_not_fatal(segmenting: bool) -> None:
+    """An ICMP error told on a send of segments or a sendmmsg is counted and the batch still
+    goes (nobody listens: every datagram is counted as sent, as the sendto loop counts them);
+    it is no refusal: segments stay on."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         dead = probe.getsockname()
     out = await DatagramSocket.open(None, remote=dead)
     out.pace(True)  # no reader: only a send can tell the error
+    assert out.sock is not None
+    out.writer = sendmmsg.BurstWriter(out.sock)
+    out.writer.segmenting = segmenting
     try:
         data, ends = _frames([20] * 40, random.Random(1))
         assert out.send_frames(data, ends) == 40  # the first: ICMP comes back
         await until(lambda: out.send_frames(data, ends) == 40 and out.errors >= 1)
-        assert out.writer is not None
+        assert out.writer.segmenting == segmenting
     finally:
         out.close()
