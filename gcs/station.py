@@ -174,6 +174,8 @@ class Station:
         self.routes: dict[int, tuple[Link, Addr]] = {}
         # Per link, (system id, address) -> slot of a vehicle pinned there (_admit_state).
         self._pinned: dict[Link, dict[tuple[int, Addr], int]] = {}
+        # _pinned's slots by system id for one (link, address): a burst from one peer.
+        self._pinned_tables: dict[tuple[Link, Addr], np.ndarray] = {}
         self._route_changes = 0  # how often a vehicle's route changed: _send_batch's plan key
         self._send_plan: tuple[tuple[bytes, int], list[_SendTo]] | None = None
         self.tlog: Tlog | None = None
@@ -253,7 +255,18 @@ class Station:
                 self._flush_vehicle(vehicle)
 
     def _pinned_slots(self, link: Link, hot: HotStates, addrs: list[Addr]) -> np.ndarray:
-        """The slot of each row's vehicle if it is pinned to the row's path, else -1."""
+        """The slot of each row's vehicle if it is pinned to the row's path, else -1. A burst
+        from one address (a MAVLink router, the emulator's shared port) is one lookup in a
+        table by system id, kept until ``_pinned`` changes."""
+        if addrs and addrs.count(addrs[0]) == len(addrs):
+            table = self._pinned_tables.get((link, addrs[0]))
+            if table is None:
+                table = np.full(256, -1, dtype=np.int64)
+                for (sysid, addr), slot in self._pinned.get(link, {}).items():
+                    if addr == addrs[0]:
+                        table[sysid] = slot
+                self._pinned_tables[(link, addrs[0])] = table
+            return table[hot.sysid]
         keys = zip(hot.sysid.tolist(), addrs, strict=True)
         pinned = self._pinned.setdefault(link, {})
         return np.fromiter(map(pinned.get, keys, repeat(-1)), dtype=np.int64, count=len(addrs))
@@ -315,6 +328,7 @@ class Station:
             if self.fleet.paths.get(sysid) == path and self.routes.get(sysid) == (link, addr):
                 vehicle = self.fleet.by_sysid[sysid]
                 self._pinned.setdefault(link, {})[(sysid, addr)] = vehicle.slot
+                self._pinned_tables.clear()
                 return vehicle
         return self._admit(link, sysid, False, addr)
 
@@ -339,6 +353,7 @@ class Station:
             return None
         if self.routes.get(sysid) != (link, addr):
             self._pinned.clear()  # a vehicle moved: its states are admitted afresh
+            self._pinned_tables.clear()
             self._route_changes += 1
         self.routes[sysid] = (link, addr)
         for text in self.fleet.repinned:

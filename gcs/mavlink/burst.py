@@ -55,7 +55,9 @@ class Burst:
             return cls(_EMPTY, np.zeros(0, dtype=np.int64), [])
         shift = np.cumsum([0] + [len(part.data) for part in parts[:-1]])
         ends = np.concatenate([part.ends + at for part, at in zip(parts, shift, strict=True)])
-        addrs = [addr for part in parts for addr in part.addrs]
+        addrs: list[Addr] = []
+        for part in parts:
+            addrs += part.addrs  # one C-level extend a part, not a Python step a datagram
         return cls(np.concatenate([part.data for part in parts]), ends, addrs)
 
     @staticmethod

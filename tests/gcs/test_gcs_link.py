@@ -534,6 +534,38 @@ async def test_setpoints_follow_a_vehicle_that_moved(tmp_path: Path) -> None:
         assert setpoints_at(0) == 2
 
 
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
+async def test_states_follow_a_vehicle_that_moved_and_its_old_port_is_a_spoofer(
+    tmp_path: Path,
+) -> None:
+    """A vehicle's states from its port are taken (a burst from one address: the station's
+    table of pinned slots); lost and heard again from a new port, its states are taken there,
+    and what still comes from the old port is dropped as a spoofer's, not taken from the table
+    kept from before the move."""
+
+    def position(x: float) -> bytes:
+        return raw_packet(mavlink.MAVLink_local_position_ned_message(0, x, 0, -1, 0, 0, 0), 1)
+
+    async with tetrahedron_station(tmp_path, 2) as (station, port, socks):
+        vehicle = station.fleet.by_sysid[1]
+        socks[0].sendto(raw_packet(heartbeat(), 1), ("127.0.0.1", port))
+        await until(lambda: 1 in station.routes, 5.0, "the first heartbeat")
+        for x in (1.0, 1.1):  # the first admits, the second comes through the table
+            socks[0].sendto(position(x), ("127.0.0.1", port))
+            await until(lambda x=x: vehicle.position_ned[0] == np.float32(x), 5.0, f"x = {x}")
+        vehicle.lost = True
+        socks[1].sendto(raw_packet(heartbeat(), 1), ("127.0.0.1", port))
+        await until(lambda: station.routes[1][1] == socks[1].getsockname(), 5.0, "the move")
+        socks[0].sendto(position(3.0), ("127.0.0.1", port))
+        await until(lambda: station.fleet.dropped_by_kind(SPOOFED) == 1, 5.0, "the old port's")
+        socks[1].sendto(position(2.0), ("127.0.0.1", port))
+        await until(lambda: vehicle.position_ned[0] == 2.0, 5.0, "the state from the new port")
+        socks[0].sendto(position(3.0), ("127.0.0.1", port))
+        await until(lambda: station.fleet.dropped_by_kind(SPOOFED) == 2, 5.0, "the old port's")
+        assert vehicle.position_ned[0] == 2.0
+
+
 def test_a_heartbeat_beside_a_bad_frame_admits_the_states_behind_it() -> None:
     """A HEARTBEAT in a datagram with a corrupt frame (pymavlink's, whole) and a clean state
     behind it in the same burst (decoded compiled): the heartbeat is taken first, so a first one
