@@ -66,7 +66,11 @@ Measured per (N, stream set):
    every vehicle and a warm-up second: its CPU (all its threads,
    ``mavsdk_cpu_pct``), the share of it its Python loop takes (the law and the offboard calls,
    the main thread's CPU: ``mavsdk_loop_cpu_pct``) and latency, and ``ratio`` =
-   mavsdk_cpu_pct / cpu_pct.
+   mavsdk_cpu_pct / cpu_pct;
+4. **the I/O floor** (:func:`io_floor`): the station's own socket against its own emitter of
+   the same stream set, reading every datagram once a tick and sending the tick's setpoints,
+   nothing else (``floor_cpu_pct``): the least a Python station spends on that traffic, and
+   ``floor_ratio`` = mavsdk_cpu_pct / floor_cpu_pct, the most ``ratio`` could be.
 
 ``--json FILE`` writes the rows as a list of objects (``n``, ``streams``, ``decode_us``,
 ``tick_us``, ``lat_p50_ms``, ``lat_p99_ms``, ``cpu_pct``, ``mavsdk_cpu_pct``, ``ratio``,
@@ -576,9 +580,9 @@ async def io_floor(n: int, seconds: float, streams: str) -> dict[str, float]:
     """The least a Python ground station spends at 50 Hz: the station's own socket
     (gcs.mavlink.datagrams, paced: one read a tick, recvmmsg from a burst on) reads every
     datagram of the same emitter and drops it unread, and each tick sends ``n`` setpoints
-    framed once before the run (sendmmsg from 16 on), with no MAVLink parsing, law, log or
-    clock work: its CPU (``cpu_pct``, % of one core), measured as :func:`latency` measures the
-    station's, after a warm-up second."""
+    framed once before the run (as the station sends them: segments from 4 on), with no
+    MAVLink parsing, law, log or clock work: its CPU (``cpu_pct``, % of one core), measured as
+    :func:`latency` measures the station's, after a warm-up second, and the emitter's figures."""
     proc = start_emitter(n, port := free_port(), seconds + 30.0, streams)
     loop = asyncio.get_running_loop()
     assert proc.stdout is not None
@@ -603,8 +607,9 @@ async def io_floor(n: int, seconds: float, streams: str) -> dict[str, float]:
         peer = peers[0]
         period, t0, k = 1.0 / RATE_HZ, loop.time(), 0
         cpu0 = wall0 = math.nan
-        while k < (WARM_UP_S + seconds) * RATE_HZ:
-            if k == WARM_UP_S * RATE_HZ:
+        warm_up, ticks = round(WARM_UP_S * RATE_HZ), round((WARM_UP_S + seconds) * RATE_HZ)
+        while k < ticks:
+            if k == warm_up:
                 cpu0, wall0 = time.process_time(), time.monotonic()
             k += 1
             await asyncio.sleep(max(0.0, t0 + k * period - loop.time()))
@@ -613,8 +618,8 @@ async def io_floor(n: int, seconds: float, streams: str) -> dict[str, float]:
         cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
     finally:
         sock.close()
-        stop_emitter(proc)
-    return {"cpu_pct": 100.0 * cpu}
+        emitter = stop_emitter(proc)
+    return {"cpu_pct": 100.0 * cpu, **emitter}
 
 
 def mavsdk_loop(n: int, seconds: float, streams: str) -> dict[str, float]:
@@ -722,6 +727,7 @@ def measure(n: int, streams: str, seconds: float, with_mavsdk: bool) -> dict[str
         "emitter_rate_ratio": lat["emitter_rate_ratio"],
         "emitter_cpu_pct": lat["emitter_cpu_pct"],
         "floor_cpu_pct": floor["cpu_pct"],
+        "floor_emitter_rate_ratio": floor["emitter_rate_ratio"],
         "mavsdk_cpu_pct": None,
         "mavsdk_loop_cpu_pct": None,
         "mavsdk_lat_p50_ms": None,
@@ -774,7 +780,11 @@ COLUMNS = (
 
 def print_row(row: dict[str, Any]) -> None:
     print(" | ".join(_fmt(row[key], spec, suffix) for _, key, spec, suffix in COLUMNS), flush=True)
-    for who, key in (("GCS", "emitter_rate_ratio"), ("MAVSDK", "mavsdk_emitter_rate_ratio")):
+    for who, key in (
+        ("GCS", "emitter_rate_ratio"),
+        ("I/O floor", "floor_emitter_rate_ratio"),
+        ("MAVSDK", "mavsdk_emitter_rate_ratio"),
+    ):
         ratio = row[key]
         if ratio is not None and ratio < BEHIND:
             print(

@@ -1,5 +1,6 @@
 """The fleet's latest accepted states as arrays, one row per slot: what the law reads, and
-when each vehicle was last heard and whether it is lost (what the fleet polls for all at once).
+when each vehicle was last heard and whether it is lost, busy, commanded or has news (what the
+fleet, the sequence and the station read for all vehicles at once, each tick).
 
 Each :class:`gcs.vehicle.Vehicle` reads and writes its own row (``position_ned`` and the rest
 are views of it), so a message decoded by pymavlink lands here exactly as before; the receive
@@ -45,19 +46,19 @@ class StateTable:
     def empty(cls, n: int) -> StateTable:
         nan3 = np.full((n, 3), np.nan)
         return cls(
-            nan3,
-            nan3.copy(),
-            nan3.copy(),
-            np.full(n, np.nan),
-            np.full(n, np.nan),
-            np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=bool),
-            np.full(n, np.nan),
-            np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=bool),
-            np.zeros(n, dtype=np.int64),
+            p=nan3,
+            v=nan3.copy(),
+            eta=nan3.copy(),
+            p_at=np.full(n, np.nan),
+            eta_at=np.full(n, np.nan),
+            stale=np.zeros(n, dtype=bool),
+            jumping=np.zeros(n, dtype=bool),
+            heard_at=np.full(n, np.nan),
+            lost=np.zeros(n, dtype=bool),
+            busy=np.zeros(n, dtype=bool),
+            commanded=np.zeros(n, dtype=bool),
+            news=np.zeros(n, dtype=bool),
+            params_read=np.zeros(n, dtype=np.int64),
         )
 
     def known(self) -> np.ndarray:

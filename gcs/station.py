@@ -222,7 +222,8 @@ class Station:
         health, :meth:`_on_status`) taken one by one, then the states: the vehicle clock fed
         every sample and the states taken by the fleet at once (gcs.fleet.Fleet.take_states).
         A (system id, address) whose vehicle is pinned there is looked up in ``_pinned``: one
-        C-level map over the burst, where admission was a Python call per vehicle."""
+        C-level map over the burst, or one table lookup for a burst from one address
+        (:meth:`_pinned_slots`), where admission was a Python call per vehicle."""
         slots = self._pinned_slots(link, hot, addrs)
         if (slots < 0).any():
             beats = hot.kind == HEARTBEAT
@@ -257,7 +258,8 @@ class Station:
     def _pinned_slots(self, link: Link, hot: HotStates, addrs: list[Addr]) -> np.ndarray:
         """The slot of each row's vehicle if it is pinned to the row's path, else -1. A burst
         from one address (a MAVLink router, the emulator's shared port) is one lookup in a
-        table by system id, kept until ``_pinned`` changes."""
+        table by system id, kept until ``_pinned`` changes for an address some vehicle is
+        pinned at (a stranger's or a spoofer's address is kept nothing for)."""
         if addrs and addrs.count(addrs[0]) == len(addrs):
             table = self._pinned_tables.get((link, addrs[0]))
             if table is None:
@@ -265,7 +267,8 @@ class Station:
                 for (sysid, addr), slot in self._pinned.get(link, {}).items():
                     if addr == addrs[0]:
                         table[sysid] = slot
-                self._pinned_tables[(link, addrs[0])] = table
+                if (table >= 0).any():
+                    self._pinned_tables[(link, addrs[0])] = table
             return table[hot.sysid]
         keys = zip(hot.sysid.tolist(), addrs, strict=True)
         pinned = self._pinned.setdefault(link, {})

@@ -34,8 +34,8 @@ buffer to hold a period's traffic).
 Sending a batch (:meth:`DatagramSocket.send_frames`: a tick's setpoints, frames end to end) to
 one address takes one ``sendmsg`` per run of up to 64 equal-sized datagrams, which the kernel
 cuts into those datagrams (UDP segmentation offload), or one ``sendmmsg`` per 1,024 where that
-is refused (gcs.mavlink.sendmmsg; Linux, IPv4): at 254 vehicles 0.15 ms and 0.77 ms, where a
-``sendto`` each took 1.16 ms.
+is refused (gcs.mavlink.sendmmsg; Linux, IPv4): at 254 vehicles 0.25 ms and 1.11 ms, where a
+``sendto`` each took 1.70 ms.
 """
 
 from __future__ import annotations

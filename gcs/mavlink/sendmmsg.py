@@ -5,21 +5,27 @@ datagrams on): Linux's UDP segmentation offload (GSO), else sendmmsg(2) through 
 At 254 vehicles the station sends a setpoint to each every 20 ms, all through one socket to
 one MAVLink router or emulator port. A ``sendto`` per datagram is a system call, an address
 parsed and a Python loop turn each, and the kernel's whole path (routing, the device, on
-127.0.0.1 the delivery to the receiver) once a datagram: 254 of them took 1.16 ms.
+127.0.0.1 the delivery to the receiver) once a datagram: 254 of them took 1.70 ms.
 
 * **Segments** (Linux 4.18 on): runs of equal-sized datagrams, up to :data:`MAX_SEGMENTS`, go
   as one ``sendmsg`` of their bytes end to end with a ``UDP_SEGMENT`` control message giving
   the size; the kernel cuts them into the same datagrams, once, at the device or (on
   127.0.0.1) at the receiving socket, which reads each as its own datagram. A tick's setpoints
   are one message type, all the same length but for MAVLink 2's trimmed trailing zeros, so a
-  batch is one run or a few: 254 setpoints in 0.15 ms, 64 in 0.04 ms, 8 in 0.02 ms
-  (``python bench/gcs.py --sends --sizes 8 16 64 254``). A send it is refused (a kernel
-  without it, a route whose device cannot checksum the segments: EINVAL, EIO), or that
-  fails any other way but a full buffer or an ICMP error, turns segments off for the socket
-  for good, and sendmmsg sends the rest.
+  batch is one run or a few: 254 setpoints in 0.25 ms, against 1.70 ms by ``sendto`` and
+  1.11 ms by sendmmsg (``python bench/gcs.py --sends --sizes 4 8 16 64 254``, docs/
+  architecture.md). A datagram alone in its run, or larger than :data:`MAX_SEGMENT_SIZE`
+  (what any IPv4 path carries whole, so a segment never exceeds the device's MTU), goes by a
+  plain ``sendmsg``. A kernel before 4.18 ignores a SOL_UDP control message (it would send a
+  run as one datagram), so the writer asks the socket for ``UDP_SEGMENT`` first and segments
+  only where the kernel knows it; a send the kernel refuses (:data:`REFUSALS`: a route whose
+  device cannot checksum segments answers EIO) turns segments off for the socket for good,
+  and sendmmsg sends the rest. Any other error is counted against the run, as the loop counts
+  it against a datagram.
 * **sendmmsg**: one ``struct iovec`` a datagram pointing into the frames' buffer (no copy),
-  the headers allocated once, up to :data:`PER_CALL` a call: 254 setpoints in 0.77 ms, 64 in
-  0.22 ms; at 16 datagrams it costs what the loop does, so it sends from :data:`SEND_BURST`.
+  the headers allocated once, up to :data:`PER_CALL` a call: it saves the loop, not the
+  kernel's path; at 16 datagrams it costs what the loop does, so it sends from
+  :data:`SEND_BURST`.
 
 The same datagrams go, in order, as by ``sendto`` of each: a full kernel buffer (EAGAIN) ends
 the batch there, as on the wire. An ICMP error (the "port unreachable" of an earlier datagram:
@@ -51,8 +57,11 @@ from gcs.mavlink.recvmmsg import MMSGHDR, SOCKADDR_IN, libc_mmsg
 SEND_BURST = 16  # datagrams from which sendmmsg sends (bench gcs --sends: the same cost at 16)
 PER_CALL = 1024  # the kernel's limit on messages per call (UIO_MAXIOV)
 SEGMENT_BURST = 4  # datagrams from which segments send (bench gcs --sends: 2 lose, 4 win)
-UDP_SEGMENT = 103  # linux/udp.h: a send's segment size, a SOL_UDP control message
-MAX_SEGMENTS = 64  # UDP_MAX_SEGMENTS of Linux 4.18 to 6.x (later kernels take 128)
+UDP_SEGMENT = 103  # linux/udp.h: a send's segment size (a SOL_UDP option and control message)
+MAX_SEGMENTS = 64  # UDP_MAX_SEGMENTS from Linux 4.18 (128 from 6.3 on)
+MAX_SEGMENT_SIZE = 548  # 576 (the datagram every IPv4 host takes whole) less 28 of headers
+# errnos of a send of segments that mean the kernel will not segment on this socket
+REFUSALS = frozenset({errno.EINVAL, errno.EIO, errno.ENOPROTOOPT, errno.EOPNOTSUPP})
 
 _sendmmsg = libc_mmsg("sendmmsg")
 _UNAIMED = ("", -1)  # no address yet (None is a connected socket's peer)
@@ -90,8 +99,13 @@ class BurstWriter:
         self._at = self._headers.ctypes.data
         self._target: Addr | None = _UNAIMED
         self._name = np.zeros(SOCKADDR_IN, dtype=np.uint8)
-        # Runs of equal-sized datagrams as segments of one send; off for good at a refusal.
-        self.segmenting = True
+        # Runs of equal-sized datagrams as segments of one send, where the kernel has the
+        # option (a kernel before 4.18 ignores the control message); off for good at a refusal.
+        try:
+            sock.getsockopt(socket.SOL_UDP, UDP_SEGMENT)
+            self.segmenting = True
+        except OSError:
+            self.segmenting = False
 
     @property
     def burst(self) -> int:
@@ -118,7 +132,7 @@ class BurstWriter:
         """The datagrams ``data[ends[k-1]:ends[k]]`` in order to the aimed address: (how many
         went, how many errors were told on one of them), as sendto of each counts them."""
         went = errors = 0
-        if self.segmenting:
+        if self.segmenting and ends:
             went, errors = self._send_segments(data, ends)
             if self.segmenting:
                 return went, errors
@@ -126,8 +140,9 @@ class BurstWriter:
         return went, errors + late
 
     def _send_segments(self, data: bytes, ends: list[int]) -> tuple[int, int]:
-        """Each run of equal-sized datagrams, :data:`MAX_SEGMENTS` at most, by one sendmsg;
-        at a refusal :attr:`segmenting` goes off and the count is of those that went."""
+        """Each run of equal-sized datagrams, :data:`MAX_SEGMENTS` at most, by one sendmsg (a
+        datagram alone or over :data:`MAX_SEGMENT_SIZE` by one of its own); at a refusal
+        :attr:`segmenting` goes off and the count is of those that went."""
         bounds = [0, *ends]
         sizes = list(map(operator.sub, ends, bounds))
         count = len(sizes)
@@ -135,25 +150,31 @@ class BurstWriter:
             runs = [0, count]  # the common case: a tick's setpoints, all one size
         else:
             runs = [0, *(k for k in range(1, count) if sizes[k] != sizes[k - 1]), count]
-        view, target = memoryview(data), () if self._target is None else (self._target,)
+        view = memoryview(data)
+        target = () if self._target is None else (self._target,)
         went = errors = 0
         for start, stop in itertools.pairwise(runs):
-            segment = [(socket.SOL_UDP, UDP_SEGMENT, sizes[start].to_bytes(2, sys.byteorder))]
-            for at in range(start, stop, MAX_SEGMENTS):
-                end = min(at + MAX_SEGMENTS, stop)
-                for attempt in (1, 2):
+            size = sizes[start]
+            alone = stop - start == 1 or not 0 < size <= MAX_SEGMENT_SIZE
+            step = 1 if alone else MAX_SEGMENTS
+            segment = (socket.SOL_UDP, UDP_SEGMENT, size.to_bytes(2, sys.byteorder))
+            control = [] if alone else [segment]
+            for at in range(start, stop, step):
+                end = min(at + step, stop)
+                chunk = view[bounds[at] : bounds[end]]
+                try:
                     try:
-                        self.sock.sendmsg([view[bounds[at] : bounds[end]]], segment, 0, *target)
-                    except BlockingIOError:
-                        return went, errors  # the kernel's buffer is full: as on the wire
+                        self.sock.sendmsg([chunk], control, 0, *target)
                     except ConnectionRefusedError:
                         errors += 1  # an earlier datagram's ICMP error, told (and cleared) here
-                        if attempt == 1:
-                            continue
-                    except OSError:
-                        self.segmenting = False  # refused: sendmmsg from here on
+                        self.sock.sendmsg([chunk], control, 0, *target)
+                except BlockingIOError:
+                    return went, errors  # the kernel's buffer is full: as on the wire
+                except OSError as exc:
+                    if exc.errno in REFUSALS and not alone:
+                        self.segmenting = False  # sendmmsg from here on
                         return went, errors
-                    break
+                    errors += 1  # lost, and counted, as the loop counts a datagram it loses
                 went += end - at
         return went, errors
 

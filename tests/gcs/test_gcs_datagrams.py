@@ -4,8 +4,10 @@ once a tick (paced) and the station's way back from it."""
 from __future__ import annotations
 
 import asyncio
+import errno
 import io
 import itertools
+import os
 import random
 import socket
 from pathlib import Path
@@ -311,9 +313,40 @@ with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as _probe:
 
 def _runs(rng: random.Random) -> list[int]:
     """Datagram sizes as a tick's setpoints come (runs of one size), with runs longer than a
-    send's segments, runs of one, and a longer last datagram than its run's."""
+    send's segments, runs of one, and datagrams too large to be segments."""
     sizes = [65] * (sendmmsg.MAX_SEGMENTS + 36) + [52] * 3 + [rng.randrange(1, 300)]
-    return sizes + [65] * 70 + [rng.randrange(1, 300) for _ in range(20)] + [1500]
+    sizes += [65] * 70 + [rng.randrange(1, 300) for _ in range(20)]
+    return sizes + [sendmmsg.MAX_SEGMENT_SIZE + 1] * 2 + [1500]
+
+
+def _sendmsg_calls(sizes: list[int]) -> int:
+    """How many sendmsg calls segments take for ``sizes``: one per run of one size, up to
+    MAX_SEGMENTS a call; a datagram alone in its run, or too large, one of its own."""
+    calls = 0
+    for size, run in itertools.groupby(sizes):
+        count = len(list(run))
+        if count == 1 or size > sendmmsg.MAX_SEGMENT_SIZE:
+            calls += count
+        else:
+            calls += -(-count // sendmmsg.MAX_SEGMENTS)
+    return calls
+
+
+class _Socket:
+    """A real socket whose sendmsg calls are counted, and the ``fail_at``-th raises ``error``
+    (what a kernel may answer: the writer's handling of it, on real datagrams)."""
+
+    def __init__(self, sock: socket.socket, fail_at: int = 0, error: int = 0) -> None:
+        self.sock, self.calls, self.fail_at, self.error = sock, 0, fail_at, error
+
+    def sendmsg(self, *args: object) -> int:
+        self.calls += 1
+        if self.calls == self.fail_at:
+            raise OSError(self.error, os.strerror(self.error))
+        return self.sock.sendmsg(*args)  # type: ignore[arg-type]
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
 
 
 @pytest.mark.asyncio
@@ -323,11 +356,12 @@ def _runs(rng: random.Random) -> list[int]:
 async def test_a_batch_goes_in_few_calls_the_same_datagrams_in_order(
     monkeypatch: pytest.MonkeyPatch, segmenting: bool
 ) -> None:
-    """gcs.mavlink.sendmmsg: from the writer's burst on, segments (UDP GSO: runs of one size,
-    MAX_SEGMENTS a send) or sendmmsg (PER_CALL a call) send what the sendto loop sends, to an
-    address and on a connected socket, over several calls; a small batch and a host name go
-    by the loop; a list of datagrams (send_all, the emulator's) goes as a batch. The receiver
-    reads every datagram as its own."""
+    """gcs.mavlink.sendmmsg: from the writer's burst on, segments (UDP GSO: a sendmsg per run
+    of one size, MAX_SEGMENTS a call; a datagram alone or too large by one of its own) or
+    sendmmsg (PER_CALL a call) send what the sendto loop sends, to an address and on a
+    connected socket; a batch under the burst and a host name go by the loop; a list of
+    datagrams (send_all, the emulator's) goes as a batch. The receiver reads every datagram as
+    its own."""
     monkeypatch.setattr(sendmmsg, "PER_CALL", 32)
     rng = random.Random(4)
     got: list[bytes] = []
@@ -342,36 +376,42 @@ async def test_a_batch_goes_in_few_calls_the_same_datagrams_in_order(
     rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
     tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
     out = await DatagramSocket.open(None, remote=("127.0.0.1", rx.port))
-    writers = []
+    spies = {}
     for sock in (tx, out):
         assert sock.sock is not None
         sock.writer = sendmmsg.BurstWriter(sock.sock)
+        assert sock.writer.segmenting  # this kernel has UDP_SEGMENT
         sock.writer.segmenting = segmenting
-        writers.append(sock.writer)
-    small = min(sendmmsg.SEND_BURST, sendmmsg.SEGMENT_BURST) - 1
+        spies[sock] = _Socket(sock.sock)
+        sock.writer.sock = spies[sock]  # type: ignore[assignment]
+    burst = sendmmsg.SEGMENT_BURST if segmenting else sendmmsg.SEND_BURST
+    to = ("127.0.0.1", rx.port)
     try:
         sent: list[bytes] = []
         for sock, addr, sizes, by_writer, as_list in (
-            (tx, ("127.0.0.1", rx.port), _runs(rng), True, False),
+            (tx, to, _runs(rng), True, False),
             (out, None, [1, *_runs(rng)], True, False),
-            (tx, ("127.0.0.1", rx.port), [rng.randrange(1, 300) for _ in range(100)], True, False),
-            (tx, ("127.0.0.1", rx.port), _runs(rng), True, True),
-            (tx, ("127.0.0.1", rx.port), [9] * small, False, False),
-            (tx, ("127.0.0.1", rx.port), [9] * small, False, True),
+            (tx, to, [rng.randrange(1, 300) for _ in range(100)], True, False),
+            (tx, to, _runs(rng), True, True),
+            (tx, to, [9] * 5, segmenting, False),  # under sendmmsg's burst, over segments'
+            (tx, to, [9] * (burst - 1), False, False),
+            (tx, to, [9] * (burst - 1), False, True),
             (tx, ("localhost", rx.port), [7] * 40, False, False),  # a name: sendto resolves it
         ):
             data, ends = _frames(sizes, rng)
             calls.clear()
+            before = spies[sock].calls
             if as_list:
                 assert sock.send_all(split(data, ends), addr) == len(ends)
             else:
                 assert sock.send_frames(data, ends, addr) == len(ends)
             assert calls == ([len(ends)] if by_writer else [])
+            made = spies[sock].calls - before
+            assert made == (_sendmsg_calls(sizes) if by_writer and segmenting else 0), sizes
             sent += split(data, ends)
             total = len(sent)
             await until(lambda total=total: len(got) == total)
         assert got == sent
-        assert [w.segmenting for w in writers] == [segmenting] * 2  # never refused here
     finally:
         for sock in (rx, tx, out):
             sock.close()
@@ -380,23 +420,58 @@ async def test_a_batch_goes_in_few_calls_the_same_datagrams_in_order(
 @pytest.mark.asyncio
 @pytest.mark.timeout(20)
 @pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
-async def test_segments_refused_by_the_kernel_go_by_sendmmsg(
+async def test_a_kernel_without_segments_is_never_asked_for_them(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """A send of segments the kernel refuses (here a SOL_UDP control message it does not
-    know: EINVAL, as a kernel without GSO answers) turns segments off for the socket, and the
-    whole batch still goes, in order, by sendmmsg."""
+    """A kernel that has no UDP_SEGMENT option (before 4.18: it would ignore the control
+    message and send a run as one datagram) is found out by asking the socket for the option
+    (here one no kernel has): the writer sends by sendmmsg from the start."""
     monkeypatch.setattr(sendmmsg, "UDP_SEGMENT", 0x7FFF)
     got: list[bytes] = []
     rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
     tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
     try:
+        assert tx.sock is not None
+        tx.writer = sendmmsg.BurstWriter(tx.sock)
+        assert not tx.writer.segmenting and tx.writer.burst == sendmmsg.SEND_BURST  # before any
         data, ends = _frames(_runs(random.Random(2)), random.Random(3))
         assert tx.send_frames(data, ends, ("127.0.0.1", rx.port)) == len(ends)
-        assert tx.writer is not None and not tx.writer.segmenting
-        assert tx.writer.burst == sendmmsg.SEND_BURST
         await until(lambda: len(got) == len(ends))
         assert got == split(data, ends)
+    finally:
+        rx.close()
+        tx.close()
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+@pytest.mark.skipif(not SENDMMSG, reason="sendmmsg: Linux, IPv4")
+@pytest.mark.parametrize(
+    ("error", "refused"), [(errno.EIO, True), (errno.EINVAL, True), (errno.EPERM, False)]
+)
+async def test_a_refusal_mid_batch_goes_on_by_sendmmsg_from_the_next_datagram(
+    error: int, refused: bool
+) -> None:
+    """The third send of segments answered EIO or EINVAL (a device that cannot checksum them):
+    segments go off for good, and sendmmsg sends the rest from the first datagram not sent,
+    none twice, in order. Any other error (EPERM: a firewall) is counted against that run and
+    segments stay on."""
+    got: list[bytes] = []
+    rx = await DatagramSocket.open(lambda d, a: got.append(d), local=("127.0.0.1", 0))
+    tx = await DatagramSocket.open(None, local=("127.0.0.1", 0))
+    assert tx.sock is not None
+    tx.writer = sendmmsg.BurstWriter(tx.sock)
+    tx.writer.sock = _Socket(tx.sock, fail_at=3, error=error)  # type: ignore[assignment]
+    try:
+        sizes = [65] * 150 + [40] * 10
+        data, ends = _frames(sizes, random.Random(5))
+        lost = [] if refused else split(data, ends)[128:150]  # the third call's run
+        assert tx.send_frames(data, ends, ("127.0.0.1", rx.port)) == len(ends)
+        assert tx.writer.segmenting == (not refused)
+        assert tx.errors == (0 if refused else 1)
+        expected = [d for d in split(data, ends) if d not in lost]
+        await until(lambda: len(got) == len(expected))
+        assert got == expected
     finally:
         rx.close()
         tx.close()

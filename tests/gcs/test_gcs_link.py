@@ -554,6 +554,7 @@ async def test_states_follow_a_vehicle_that_moved_and_its_old_port_is_a_spoofer(
         for x in (1.0, 1.1):  # the first admits, the second comes through the table
             socks[0].sendto(position(x), ("127.0.0.1", port))
             await until(lambda x=x: vehicle.position_ned[0] == np.float32(x), 5.0, f"x = {x}")
+        assert station._pinned_tables.keys() == {(station.links[0], socks[0].getsockname())}
         vehicle.lost = True
         socks[1].sendto(raw_packet(heartbeat(), 1), ("127.0.0.1", port))
         await until(lambda: station.routes[1][1] == socks[1].getsockname(), 5.0, "the move")

@@ -146,7 +146,7 @@ async def test_a_batch_over_udp_arrives_as_messages_in_order(tmp_path: Path, sig
 async def test_a_large_batch_to_one_address_arrives_whole_and_is_logged(tmp_path: Path) -> None:
     """A tick's setpoints for a fleet behind one address (a router, a shared port): one
     datagram a row in order, sequence numbers going on, each in the tlog (gcs.mavlink.sendmmsg
-    sends them where it can)."""
+    sends them as segments, or by sendmmsg, where it can)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         rx.setblocking(False)
@@ -161,8 +161,8 @@ async def test_a_large_batch_to_one_address_arrives_whole_and_is_logged(tmp_path
             loop = asyncio.get_running_loop()
             async with asyncio.timeout(5):
                 got = [await loop.sock_recv(rx, 512) for _ in range(n)]
-            by_sendmmsg = link.carrier.socket.writer is not None  # type: ignore[attr-defined]
-            assert by_sendmmsg == sendmmsg.available(rx)
+            by_writer = link.carrier.socket.writer is not None  # type: ignore[attr-defined]
+            assert by_writer == sendmmsg.available(rx)
         finally:
             link.close()
             tlog.close()
