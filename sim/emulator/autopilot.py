@@ -129,8 +129,9 @@ def trajectory_setpoints(
         rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
         v_free = np.any(ignore[:, 3:6], axis=1, keepdims=True)  # an axis triple only whole
         a_free = np.any(ignore[:, 6:9], axis=1, keepdims=True)
-        v_body = np.where(v_free, np.nan, (rot @ vel[..., None])[..., 0])
-        a_body = np.where(a_free, np.nan, (rot @ acc[..., None])[..., 0])
+        with np.errstate(invalid="ignore"):  # a wire's inf times a zero of rot is NaN: no warning
+            v_body = np.where(v_free, np.nan, (rot @ vel[..., None])[..., 0])
+            a_body = np.where(a_free, np.nan, (rot @ acc[..., None])[..., 0])
         p = np.where(body[:, None], np.nan, p)
         v = np.where(body[:, None], v_body, v)
         a = np.where(body[:, None], a_body, a)

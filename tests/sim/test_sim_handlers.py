@@ -179,6 +179,30 @@ def test_every_handler_takes_any_value_the_wire_can_carry(
         face.poll(float(t), tel)
 
 
+def test_an_infinite_body_frame_setpoint_turns_without_a_warning() -> None:
+    """A BODY_NED velocity of inf (the wire carries any float) turned by the heading: inf
+    times the rotation's zeros is NaN, quietly, and the setpoint is not a finite one (the
+    property test above drew it and numpy warned five times in a CI run)."""
+    import warnings
+
+    from sim.emulator.autopilot import trajectory_setpoints
+
+    inf, nan = math.inf, math.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = trajectory_setpoints(
+            np.array([px4.MAV_FRAME_BODY_NED]),
+            np.array([0b110_000_111]),  # velocity only
+            np.full((1, 3), nan),
+            np.array([[inf, 0.0, 0.0]]),
+            np.full((1, 3), nan),
+            np.array([nan]),
+            np.array([nan]),
+            np.array([0.0]),
+        )
+    assert not np.isfinite(out.vel).all()
+
+
 def test_a_crash_is_streamed_with_its_readings_saturated() -> None:
     """A vehicle hitting the ground at speed decelerates beyond the 32 g that
     HIL_STATE_QUATERNION's int16 mG fields hold, and a diverged one may exceed GLOBAL_POSITION_INT's
